@@ -1,0 +1,114 @@
+# Tessera -- one non-recursive Makefile.
+#
+#   make            build everything into build/
+#   make demo       install what is missing, build, render the demo scene
+#   make check      install what is missing, build, run every test
+#   make bench      benchmarks (BENCH_QUICK=1 for the short set)
+#   make install    PREFIX=/usr/local DESTDIR=
+#   make SAN=1 ...  the same with ASan + UBSan, into build-san/
+
+ifeq ($(origin CC),default)
+CC      := gcc
+endif
+PREFIX  ?= /usr/local
+DESTDIR ?=
+
+ifeq ($(SAN),1)
+B       := build-san
+SANFLAGS := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all
+OPT     := -O1
+else
+B       := build
+SANFLAGS :=
+OPT     := -O2
+endif
+
+WARN := -Wall -Wextra -Werror -Wmissing-prototypes -Wstrict-prototypes \
+        -Wshadow -Wpointer-arith -Wformat=2 -Wundef -Wvla \
+        -Wno-unused-parameter
+CPPFLAGS += -D_DEFAULT_SOURCE -D_POSIX_C_SOURCE=200809L -I. \
+            -I/usr/include/OpenEXR
+CFLAGS  += -std=c11 $(OPT) -g $(WARN) $(SANFLAGS) -pthread -MMD -MP
+LDFLAGS += $(SANFLAGS) -pthread
+
+LIBS_RENDER := -lembree3 -ljansson -lm
+LIBS_EXR    := -lOpenEXRCore-3_1 -lpng16 -lz -lm
+
+# --- sources ------------------------------------------------------------
+RENDER_SRC := render/scene.c render/shapes.c render/build.c \
+              render/trace.c render/camera.c
+EXRIO_SRC  := render/exrio.c render/preview.c
+DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
+              daemon/spool.c daemon/jobs.c daemon/server.c
+PROTO_SRC  := proto/proto.c
+TOOLS_SRC  := tools/mkmesh.c
+
+UNIT_TESTS := test_shade test_scene test_exrio test_proto
+
+RENDER_OBJ := $(RENDER_SRC:%.c=$(B)/%.o)
+EXRIO_OBJ  := $(EXRIO_SRC:%.c=$(B)/%.o)
+DAEMON_OBJ := $(DAEMON_SRC:%.c=$(B)/%.o)
+PROTO_OBJ  := $(PROTO_SRC:%.c=$(B)/%.o)
+
+BINS := $(B)/tesserad $(B)/mkmesh $(B)/tests/exrcheck \
+        $(UNIT_TESTS:%=$(B)/tests/%)
+
+all: $(BINS)
+
+$(B)/%.o: %.c
+	@mkdir -p $(dir $@)
+	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+
+$(B)/librender.a: $(RENDER_OBJ)
+	rm -f $@; ar rcs $@ $^
+$(B)/libexrio.a: $(EXRIO_OBJ)
+	rm -f $@; ar rcs $@ $^
+
+$(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR)
+
+$(B)/mkmesh: $(B)/tools/mkmesh.o
+	$(CC) $(LDFLAGS) -o $@ $^ -lm
+
+$(B)/tests/exrcheck: $(B)/tests/exrcheck.o $(B)/libexrio.a
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)
+
+$(B)/tests/test_proto: $(B)/tests/unit/test_proto.o $(PROTO_OBJ)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^
+
+$(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR)
+
+# --- user-facing targets ------------------------------------------------
+deps:
+	@sh tools/deps.sh
+
+demo: deps
+	$(MAKE) all
+	sh tools/demo.sh $(B)
+
+check: deps
+	$(MAKE) all
+	sh tests/run.sh $(B)
+
+check-san:
+	$(MAKE) SAN=1 all
+	sh tests/run.sh build-san
+
+bench: deps
+	$(MAKE) all
+	sh bench/run.sh $(B)
+
+install: all
+	install -d $(DESTDIR)$(PREFIX)/bin
+	install -m 755 $(B)/tesserad $(DESTDIR)$(PREFIX)/bin/tesserad
+
+clean:
+	rm -rf build build-san demo.exr demo.png
+
+.PHONY: all deps demo check check-san bench install clean
+.SECONDARY:
+
+-include $(shell find $(B) -name '*.d' 2>/dev/null)

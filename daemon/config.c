@@ -1,0 +1,229 @@
+/*
+ * config.c -- the table of tesserad's settings and its parsers.
+ *
+ * Each key has a type, bounds, a default and a line of help; the file
+ * parser, the command line (main.c) and --help all read this one table, so
+ * a setting is added in exactly one place. Values are checked here; what
+ * they mean is up to the code that uses them.
+ */
+#include <ctype.h>
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "daemon/config.h"
+#include "daemon/daemon.h"
+#include "daemon/log.h"
+#include "render/exrio.h"
+#include "render/limits.h"
+
+enum key_type { K_INT, K_STR, K_LOGLEVEL, K_COMPRESSION };
+
+typedef struct key {
+    const char *name;
+    enum key_type type;
+    size_t off;
+    size_t size;            /* K_STR: buffer size */
+    long min, max;          /* K_INT */
+    const char *def;
+    const char *arg;        /* placeholder in --help */
+    const char *help;
+} key;
+
+#define OFF(f) offsetof(config, f)
+#define SZ(f) sizeof(((config *)0)->f)
+
+static const key keys[] = {
+    {"listen", K_STR, OFF(listen), SZ(listen), 0, 0, "127.0.0.1:7411",
+     "HOST:PORT", "TCP address to serve jobs on (\"\" for none)"},
+    {"socket", K_STR, OFF(socket_path), SZ(socket_path), 0, 0,
+     "/run/tesserad/tesserad.sock", "PATH", "Unix socket for local users (\"\" for none)"},
+    {"spool", K_STR, OFF(spool), SZ(spool), 0, 0, "/var/lib/tesserad",
+     "DIR", "where accepted jobs and their tiles are kept"},
+    {"threads", K_INT, OFF(threads), 0, 0, 1024, "0",
+     "N", "render worker threads (0: one per core)"},
+    {"retention", K_INT, OFF(retention), 0, 0, 365 * 86400, "86400",
+     "SECONDS", "how long finished jobs stay fetchable"},
+    {"max_connections", K_INT, OFF(max_connections), 0, 1, 4096, "256",
+     "N", "open client connections at most"},
+    {"max_jobs", K_INT, OFF(max_jobs), 0, 1, 100000, "1000",
+     "N", "queued and running jobs at most"},
+    {"max_jobs_per_owner", K_INT, OFF(max_jobs_per_owner), 0, 1, 100000, "64",
+     "N", "queued and running jobs of one owner at most"},
+    {"handshake_timeout", K_INT, OFF(handshake_timeout), 0, 1, 3600, "10",
+     "SECONDS", "time a new connection has to say HELLO"},
+    {"idle_timeout", K_INT, OFF(idle_timeout), 0, 1, 86400, "300",
+     "SECONDS", "silence after which an idle connection is closed"},
+    {"log_level", K_LOGLEVEL, OFF(log_level), 0, 0, 0, "info",
+     "LEVEL", "error, warn, info or debug"},
+    {"compression", K_COMPRESSION, OFF(compression), 0, 0, 0, "rle",
+     "NAME", "default EXR compression (none rle zips zip piz pxr24 b44 b44a)"},
+    {"tile", K_INT, OFF(tile), 0, RT_MIN_TILE, RT_MAX_TILE, "64",
+     "N", "default tile side in pixels"},
+};
+
+#define NKEYS ((int)(sizeof keys / sizeof keys[0]))
+
+int config_nkeys(void) { return NKEYS; }
+const char *config_key_name(int i) { return keys[i].name; }
+const char *config_key_help(int i) { return keys[i].help; }
+const char *config_key_arg(int i) { return keys[i].arg; }
+
+static const key *find_key(const char *name)
+{
+    char norm[64];
+    size_t n = strlen(name);
+    if (n >= sizeof norm)
+        return NULL;
+    for (size_t i = 0; i <= n; i++)
+        norm[i] = name[i] == '-' ? '_' : name[i];
+    for (int i = 0; i < NKEYS; i++)
+        if (!strcmp(keys[i].name, norm))
+            return &keys[i];
+    return NULL;
+}
+
+static int set_value(config *c, const key *k, const char *v, char *err,
+                     size_t errlen)
+{
+    char *p = (char *)c + k->off;
+    switch (k->type) {
+    case K_INT: {
+        char *end;
+        errno = 0;
+        long x = strtol(v, &end, 10);
+        if (errno || end == v || *end || x < k->min || x > k->max) {
+            snprintf(err, errlen, "%s: expected an integer %ld..%ld, got '%s'",
+                     k->name, k->min, k->max, v);
+            return -1;
+        }
+        *(int *)p = (int)x;
+        return 0;
+    }
+    case K_STR:
+        if (strlen(v) >= k->size) {
+            snprintf(err, errlen, "%s: longer than %zu bytes", k->name, k->size - 1);
+            return -1;
+        }
+        memcpy(p, v, strlen(v) + 1);
+        return 0;
+    case K_LOGLEVEL: {
+        int lv = log_level_parse(v);
+        if (lv < 0) {
+            snprintf(err, errlen, "%s: expected error, warn, info or debug, got '%s'",
+                     k->name, v);
+            return -1;
+        }
+        *(int *)p = lv;
+        return 0;
+    }
+    case K_COMPRESSION: {
+        int cp = exrio_compression_parse(v);
+        if (cp < 0) {
+            snprintf(err, errlen, "%s: expected none, rle, zips, zip, piz, pxr24, "
+                     "b44 or b44a, got '%s'", k->name, v);
+            return -1;
+        }
+        *(int *)p = cp;
+        return 0;
+    }
+    }
+    return -1;
+}
+
+void config_defaults(config *c)
+{
+    char err[256];
+    memset(c, 0, sizeof *c);
+    for (int i = 0; i < NKEYS; i++)
+        if (set_value(c, &keys[i], keys[i].def, err, sizeof err) < 0)
+            fatalx(EX_SOFTWARE, "built-in default: %s", err);
+}
+
+int config_set(config *c, const char *name, const char *value, char *err,
+               size_t errlen)
+{
+    const key *k = find_key(name);
+    if (!k) {
+        snprintf(err, errlen, "unknown key '%s'", name);
+        return -1;
+    }
+    return set_value(c, k, value, err, errlen);
+}
+
+static char *trim(char *s)
+{
+    while (isspace((unsigned char)*s))
+        s++;
+    char *e = s + strlen(s);
+    while (e > s && isspace((unsigned char)e[-1]))
+        *--e = '\0';
+    return s;
+}
+
+int config_load(config *c, const char *path, char *err, size_t errlen)
+{
+    FILE *f = fopen(path, "r");
+    char line[4096], msg[512];
+    int lineno = 0, rc = 0;
+
+    if (!f) {
+        snprintf(err, errlen, "%s: %s", path, strerror(errno));
+        return -1;
+    }
+    while (fgets(line, sizeof line, f)) {
+        lineno++;
+        if (!strchr(line, '\n') && !feof(f)) {
+            snprintf(err, errlen, "%s:%d: line longer than %zu bytes", path,
+                     lineno, sizeof line - 2);
+            rc = -1;
+            break;
+        }
+        char *s = trim(line);
+        if (*s == '\0' || *s == '#')
+            continue;
+        char *eq = strchr(s, '=');
+        if (!eq) {
+            snprintf(err, errlen, "%s:%d: expected 'key = value', got '%s'",
+                     path, lineno, s);
+            rc = -1;
+            break;
+        }
+        *eq = '\0';
+        char *k = trim(s), *v = trim(eq + 1);
+        size_t vl = strlen(v);
+        if (vl >= 2 && v[0] == '"' && v[vl - 1] == '"') {   /* "quoted" */
+            v[vl - 1] = '\0';
+            v++;
+        }
+        if (config_set(c, k, v, msg, sizeof msg) < 0) {
+            snprintf(err, errlen, "%s:%d: %s", path, lineno, msg);
+            rc = -1;
+            break;
+        }
+    }
+    if (rc == 0 && ferror(f)) {
+        snprintf(err, errlen, "%s: read error", path);
+        rc = -1;
+    }
+    fclose(f);
+    return rc;
+}
+
+void config_dump(const config *c, FILE *f)
+{
+    static const char *levels[] = {"error", "warn", "info", "debug"};
+    for (int i = 0; i < NKEYS; i++) {
+        const key *k = &keys[i];
+        const char *p = (const char *)c + k->off;
+        switch (k->type) {
+        case K_INT: fprintf(f, "%s = %d\n", k->name, *(const int *)p); break;
+        case K_STR: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
+        case K_LOGLEVEL: fprintf(f, "%s = %s\n", k->name, levels[*(const int *)p]); break;
+        case K_COMPRESSION:
+            fprintf(f, "%s = %s\n", k->name, exrio_compression_name(*(const int *)p));
+            break;
+        }
+    }
+}

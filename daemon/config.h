@@ -1,0 +1,52 @@
+/*
+ * config.h -- tesserad's settings: one table of keys drives the config
+ * file parser, the command-line flags and the --help text (config.c).
+ */
+#ifndef TESSERA_CONFIG_H
+#define TESSERA_CONFIG_H
+
+#include <limits.h>
+#include <stddef.h>
+#include <stdio.h>
+
+typedef struct config {
+    char listen[256];           /* HOST:PORT for TCP, "" for none */
+    char socket_path[108];      /* Unix socket path, "" for none */
+    char spool[PATH_MAX];       /* spool folder */
+    int threads;                /* render workers; 0 = one per core */
+    int retention;              /* seconds finished jobs stay fetchable */
+    int max_connections;
+    int max_jobs;               /* queued + running, whole daemon */
+    int max_jobs_per_owner;     /* queued + running, one owner */
+    int handshake_timeout;      /* seconds */
+    int idle_timeout;           /* seconds */
+    int log_level;              /* enum log_level */
+    int compression;            /* default EXR compression (EXRIO_COMP_*) */
+    int tile;                   /* default tile side */
+} config;
+
+/* Fills c with the built-in defaults. */
+void config_defaults(config *c);
+
+/* Sets key (underscore or dash spelling) to the text value, checking its
+ * type and bounds. Returns 0, or -1 with err saying what was wrong. */
+int config_set(config *c, const char *key, const char *value,
+               char *err, size_t errlen);
+
+/* Reads "key = value" lines (# comments, blank lines) from path into c.
+ * Errors name the file and line: "tesserad.conf:7: unknown key 'thread'".
+ * Returns 0 or -1. */
+int config_load(config *c, const char *path, char *err, size_t errlen);
+
+/* Number of keys and the i-th key's name and help (for --help, and to
+ * build the command-line options). */
+int config_nkeys(void);
+const char *config_key_name(int i);
+const char *config_key_help(int i);
+const char *config_key_arg(int i);
+
+/* Writes every setting as a config file would hold it (for --print-config
+ * and for logs). */
+void config_dump(const config *c, FILE *f);
+
+#endif

@@ -1,0 +1,1037 @@
+/*
+ * jobs.c -- the job table, its scheduler, the render workers and intake.
+ *
+ * Owns every job's life: submitted (intake validates and spools it),
+ * queued, running (a worker built its scene; workers take its tiles),
+ * then done, failed or cancelled, and finally expired. Scheduling is by
+ * tile: whenever a worker is free it takes the next tile of the runnable
+ * job with the highest priority, then the lowest id (submission order), so
+ * a priority change takes effect at the next tile.
+ *
+ * Does not know sockets or frames: the event loop learns of changes from
+ * jobs_events_take() after the wake-up fd fires.
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <inttypes.h>
+#include <stdatomic.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "daemon/daemon.h"
+#include "daemon/jobs.h"
+#include "daemon/log.h"
+#include "render/exrio.h"
+#include "render/render.h"
+
+struct job {
+    spool_meta m;
+    uint32_t ntiles;
+    spool_tiles *tiles;
+    rt_scene *scene;            /* while running */
+    int loading;                /* a worker is building the scene */
+    uint32_t cursor;            /* no untaken tile below this index */
+    uint8_t *inflight;          /* tiles being rendered */
+    uint32_t ninflight;
+    int refs;                   /* the table holds one while listed */
+    int listed;
+    int event_pending;          /* a CHANGED event is queued */
+    double run_start;           /* monotonic seconds this run began, or 0 */
+    uint64_t run_elapsed_base;  /* m.elapsed_ms when this run began */
+    uint32_t run_tiles;         /* tiles rendered in this run */
+    pthread_mutex_t meta_lock;  /* orders meta.json writes */
+    struct job *next;           /* table, in id order */
+};
+
+static struct {
+    pthread_mutex_t lock;
+    pthread_cond_t work;        /* workers wait here */
+    pthread_cond_t intake_cv;
+    spool *sp;
+    jobs_config cfg;
+    int wake_fd;
+    int stopping;
+    job *head;
+    jobs_submission **intake;   /* FIFO ring of pending submissions */
+    int intake_head, intake_len, intake_cap;
+    jobs_event *ev_head, *ev_tail;
+    pthread_t *workers;
+    int nworkers, busy;
+    pthread_t intake_thread;
+    uint64_t tiles_rendered;
+} J = {
+    .lock = PTHREAD_MUTEX_INITIALIZER,
+    .work = PTHREAD_COND_INITIALIZER,
+    .intake_cv = PTHREAD_COND_INITIALIZER,
+};
+
+static double mono(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
+}
+
+int64_t jobs_now_ms(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+static int active(const job *j)
+{
+    return j->m.state == PROTO_JOB_QUEUED || j->m.state == PROTO_JOB_RUNNING;
+}
+
+/* --- events --------------------------------------------------------- */
+
+static void wake_loop(void)
+{
+    uint64_t one = 1;
+    ssize_t w = write(J.wake_fd, &one, sizeof one);
+    (void)w;        /* EAGAIN: the counter is already non-zero */
+}
+
+/* Queues an event; called with J.lock held. */
+static void push_event(jobs_event *e)
+{
+    e->next = NULL;
+    if (J.ev_tail)
+        J.ev_tail->next = e;
+    else
+        J.ev_head = e;
+    J.ev_tail = e;
+    wake_loop();
+}
+
+static void push_changed(job *j)
+{
+    if (j->event_pending)
+        return;
+    jobs_event *e = calloc(1, sizeof *e);
+    if (!e)
+        return;     /* the next change announces it */
+    e->kind = JOBS_EV_CHANGED;
+    e->job_id = j->m.id;
+    j->event_pending = 1;
+    push_event(e);
+}
+
+jobs_event *jobs_events_take(void)
+{
+    pthread_mutex_lock(&J.lock);
+    jobs_event *e = J.ev_head;
+    J.ev_head = J.ev_tail = NULL;
+    for (jobs_event *x = e; x; x = x->next)
+        if (x->kind == JOBS_EV_CHANGED)
+            for (job *j = J.head; j; j = j->next)
+                if (j->m.id == x->job_id)
+                    j->event_pending = 0;
+    pthread_mutex_unlock(&J.lock);
+    return e;
+}
+
+/* --- the table ---------------------------------------------------- */
+
+static job *find(uint64_t id)
+{
+    for (job *j = J.head; j; j = j->next)
+        if (j->m.id == id)
+            return j;
+    return NULL;
+}
+
+static void insert(job *j)
+{
+    job **p = &J.head;
+    while (*p && (*p)->m.id < j->m.id)
+        p = &(*p)->next;
+    j->next = *p;
+    *p = j;
+    j->listed = 1;
+    j->refs++;
+}
+
+static void job_free(job *j)
+{
+    spool_tiles_close(j->tiles);
+    rt_scene_free(j->scene);
+    free(j->inflight);
+    pthread_mutex_destroy(&j->meta_lock);
+    free(j);
+}
+
+/* Drops a reference; called with J.lock held. */
+static void unref(job *j)
+{
+    if (--j->refs == 0)
+        job_free(j);
+}
+
+static job *job_new(const spool_meta *m, char *err, size_t errlen)
+{
+    job *j = calloc(1, sizeof *j);
+    if (!j) {
+        snprintf(err, errlen, "out of memory");
+        return NULL;
+    }
+    j->m = *m;
+    j->ntiles = (uint32_t)(exrio_tiles_x(&m->info) * exrio_tiles_y(&m->info));
+    j->inflight = calloc(j->ntiles, 1);
+    pthread_mutex_init(&j->meta_lock, NULL);
+    uint64_t rays = 0;
+    if (j->inflight)
+        j->tiles = spool_tiles_open(J.sp, m->id, j->ntiles, &rays, err, errlen);
+    else
+        snprintf(err, errlen, "out of memory");
+    if (!j->tiles) {
+        job_free(j);
+        return NULL;
+    }
+    j->m.rays = rays;
+    return j;
+}
+
+/* Writes the job's current metadata. Must be called WITHOUT J.lock (it
+ * fsyncs); the copy is taken under the lock after the per-job write lock,
+ * so the last write always holds the newest state. */
+static void save_meta(job *j)
+{
+    char err[512];
+    spool_meta *copy = malloc(sizeof *copy);
+    if (!copy) {
+        log_warnx("job %" PRIu64 ": out of memory saving its state", j->m.id);
+        return;
+    }
+    pthread_mutex_lock(&j->meta_lock);
+    pthread_mutex_lock(&J.lock);
+    *copy = j->m;
+    pthread_mutex_unlock(&J.lock);
+    if (spool_write_meta(J.sp, copy, err, sizeof err) < 0)
+        log_warnx("job %" PRIu64 ": cannot save its state: %s", j->m.id, err);
+    pthread_mutex_unlock(&j->meta_lock);
+    free(copy);
+}
+
+/* Ends a run's clock; called with J.lock held. */
+static void stop_clock(job *j)
+{
+    if (j->run_start > 0) {
+        j->m.elapsed_ms = j->run_elapsed_base +
+                          (uint64_t)((mono() - j->run_start) * 1000.0);
+        j->run_start = 0;
+    }
+}
+
+/* Called with J.lock held: moves j to a final state. The caller saves the
+ * metadata after unlocking. */
+static void finish(job *j, uint8_t state, const char *msg)
+{
+    stop_clock(j);
+    j->m.state = state;
+    j->m.finished_ms = jobs_now_ms();
+    snprintf(j->m.message, sizeof j->m.message, "%s", msg ? msg : "");
+    push_changed(j);
+}
+
+/* --- recovery ------------------------------------------------------- */
+
+static void recover_one(void *ctx, const spool_meta *m)
+{
+    char err[512];
+    int *n = ctx;
+    job *j = job_new(m, err, sizeof err);
+    if (!j) {
+        log_warnx("spool: job %" PRIu64 ": %s; left alone", m->id, err);
+        return;
+    }
+    if (j->m.state == PROTO_JOB_RUNNING)
+        j->m.state = PROTO_JOB_QUEUED;      /* runs again, missing tiles only */
+    insert(j);
+    (*n)++;
+    log_info("job %" PRIu64 " recovered: %s, %u of %u tiles in the spool",
+             m->id, proto_state_name(j->m.state), spool_tiles_count(j->tiles),
+             j->ntiles);
+}
+
+/* --- the scheduler -------------------------------------------------- */
+
+enum work_kind { WORK_NONE, WORK_LOAD, WORK_TILE };
+
+/* Best runnable job and what to do on it; called with J.lock held. */
+static enum work_kind pick(job **out, uint32_t *tile)
+{
+    job *best = NULL;
+    enum work_kind kind = WORK_NONE;
+    uint32_t best_tile = 0;
+
+    for (job *j = J.head; j; j = j->next) {
+        if (!active(j))
+            continue;
+        if (best && (j->m.priority < best->m.priority ||
+                     (j->m.priority == best->m.priority && j->m.id > best->m.id)))
+            continue;
+        if (!j->scene) {
+            if (j->loading)
+                continue;
+            best = j;
+            kind = WORK_LOAD;
+            continue;
+        }
+        while (j->cursor < j->ntiles &&
+               (j->inflight[j->cursor] || spool_tiles_has(j->tiles, j->cursor)))
+            j->cursor++;
+        if (j->cursor >= j->ntiles)
+            continue;       /* the rest is in flight */
+        best = j;
+        kind = WORK_TILE;
+        best_tile = j->cursor;
+    }
+    *out = best;
+    *tile = best_tile;
+    return kind;
+}
+
+/* Attachment lookup inside a mapped upload. */
+typedef struct upload_map {
+    const spool_meta *m;
+    const uint8_t *base;
+    size_t size;
+} upload_map;
+
+static int resolve_upload(void *ctx, const char *name, const void **data,
+                          size_t *size, rt_error *err)
+{
+    upload_map *u = ctx;
+    uint64_t off = u->m->scene_size;
+    for (uint32_t i = 0; i < u->m->nattach; i++) {
+        if (!strcmp(u->m->attach_name[i], name)) {
+            if (off + u->m->attach_size[i] > u->size)
+                break;
+            *data = u->base + off;
+            *size = (size_t)u->m->attach_size[i];
+            return 0;
+        }
+        off += u->m->attach_size[i];
+    }
+    snprintf(err->msg, sizeof err->msg, "%s: no attachment of that name was "
+             "uploaded with the job", name);
+    return -1;
+}
+
+/* Maps an upload file; returns the base or NULL with err. */
+static uint8_t *map_upload(const char *path, size_t *size, char *err,
+                           size_t errlen)
+{
+    int fd = open(path, O_RDONLY | O_CLOEXEC);
+    struct stat st;
+    if (fd < 0 || fstat(fd, &st) < 0) {
+        snprintf(err, errlen, "%s: %s", path, strerror(errno));
+        if (fd >= 0)
+            close(fd);
+        return NULL;
+    }
+    *size = (size_t)st.st_size;
+    if (*size == 0) {
+        close(fd);
+        snprintf(err, errlen, "%s: empty upload", path);
+        return NULL;
+    }
+    void *p = mmap(NULL, *size, PROT_READ, MAP_PRIVATE, fd, 0);
+    close(fd);
+    if (p == MAP_FAILED) {
+        snprintf(err, errlen, "%s: %s", path, strerror(errno));
+        return NULL;
+    }
+    return p;
+}
+
+static rt_overrides meta_overrides(const spool_meta *m)
+{
+    rt_overrides ov = {m->ov_width, m->ov_height, m->ov_spp, m->ov_depth};
+    return ov;
+}
+
+/* Builds j's scene (worker thread, without the lock). */
+static rt_scene *load_scene(job *j, rt_error *err)
+{
+    char path[PATH_MAX + 64];
+    size_t size;
+    rt_scene *s = NULL;
+    spool_upload_path(J.sp, j->m.id, path, sizeof path);
+    uint8_t *base = map_upload(path, &size, err->msg, sizeof err->msg);
+    if (!base)
+        return NULL;
+    upload_map u = {&j->m, base, size};
+    rt_overrides ov = meta_overrides(&j->m);
+    if (j->m.scene_size > size)
+        snprintf(err->msg, sizeof err->msg, "upload shorter than its scene");
+    else
+        rt_scene_load((const char *)base, j->m.scene_size, j->m.scene_name,
+                      resolve_upload, &u, &ov, &s, NULL, err);
+    munmap(base, size);
+    return s;
+}
+
+static void *worker_main(void *arg)
+{
+    char err[512];
+    exrio_encoder *enc = NULL;
+    exrio_info enc_info = {0};
+    float *buf = NULL;
+    size_t bufcap = 0;
+
+    pthread_mutex_lock(&J.lock);
+    for (;;) {
+        job *j;
+        uint32_t t;
+        enum work_kind kind;
+        while (!J.stopping && (kind = pick(&j, &t)) == WORK_NONE)
+            pthread_cond_wait(&J.work, &J.lock);
+        if (J.stopping)
+            break;
+        j->refs++;
+        J.busy++;
+        if (kind == WORK_LOAD) {
+            j->loading = 1;
+            pthread_mutex_unlock(&J.lock);
+            rt_error rerr;
+            rt_scene *s = load_scene(j, &rerr);
+            pthread_mutex_lock(&J.lock);
+            j->loading = 0;
+            int save = 0;
+            if (!s) {
+                if (active(j)) {
+                    log_warnx("job %" PRIu64 " failed: %s", j->m.id, rerr.msg);
+                    finish(j, PROTO_JOB_FAILED, rerr.msg);
+                    save = 1;
+                }
+            } else if (!active(j)) {
+                rt_scene_free(s);   /* cancelled while loading */
+            } else {
+                j->scene = s;
+                j->cursor = 0;
+                j->run_start = mono();
+                j->run_elapsed_base = j->m.elapsed_ms;
+                j->run_tiles = 0;
+                if (j->m.state == PROTO_JOB_QUEUED) {
+                    j->m.state = PROTO_JOB_RUNNING;
+                    if (!j->m.started_ms)
+                        j->m.started_ms = jobs_now_ms();
+                    save = 1;
+                    log_info("job %" PRIu64 " started: %s, %dx%d, %u spp, "
+                             "%u of %u tiles to render", j->m.id, j->m.scene_name,
+                             j->m.info.width, j->m.info.height, j->m.spp,
+                             j->ntiles - spool_tiles_count(j->tiles), j->ntiles);
+                }
+                push_changed(j);
+                pthread_cond_broadcast(&J.work);
+            }
+            J.busy--;
+            if (save) {
+                pthread_mutex_unlock(&J.lock);
+                save_meta(j);
+                pthread_mutex_lock(&J.lock);
+            }
+            unref(j);
+            continue;
+        }
+
+        /* WORK_TILE: the scene stays while ninflight > 0 */
+        j->inflight[t] = 1;
+        j->ninflight++;
+        rt_scene *scene = j->scene;
+        exrio_info info = j->m.info;
+        pthread_mutex_unlock(&J.lock);
+
+        int x0, y0, w, h, rc = 0;
+        int tx = (int)t % exrio_tiles_x(&info), ty = (int)t / exrio_tiles_x(&info);
+        exrio_tile_rect(&info, tx, ty, &x0, &y0, &w, &h);
+        size_t need = (size_t)w * (size_t)h * 4;
+        if (need > bufcap) {
+            float *nb = realloc(buf, need * sizeof(float));
+            if (!nb) {
+                snprintf(err, sizeof err, "out of memory for a tile");
+                rc = -1;
+            } else {
+                buf = nb;
+                bufcap = need;
+            }
+        }
+        if (rc == 0 && (!enc || memcmp(&enc_info, &info, sizeof info) != 0)) {
+            exrio_encoder_free(enc);
+            enc = exrio_encoder_new(&info, err, sizeof err);
+            enc_info = info;
+            if (!enc)
+                rc = -1;
+        }
+        rt_stats st = {0};
+        const uint8_t *chunk = NULL;
+        size_t clen = 0;
+        if (rc == 0) {
+            rt_render_tile(scene, x0, y0, w, h, buf, &st);
+            rc = exrio_encode_tile(enc, tx, ty, buf, &chunk, &clen, err, sizeof err);
+        }
+        uint64_t rays = st.camera + st.shadow + st.reflection + st.refraction;
+        /* a cancelled job's tile is dropped; a finished one is kept */
+        int keep;
+        pthread_mutex_lock(&J.lock);
+        keep = active(j);
+        pthread_mutex_unlock(&J.lock);
+        if (rc == 0 && keep)
+            rc = spool_tiles_append(j->tiles, t, rays, chunk, (uint32_t)clen,
+                                    err, sizeof err);
+
+        pthread_mutex_lock(&J.lock);
+        j->inflight[t] = 0;
+        j->ninflight--;
+        J.busy--;
+        int save = 0, done = 0;
+        if (rc < 0 && active(j)) {
+            log_warnx("job %" PRIu64 " failed: tile (%d,%d): %s", j->m.id, tx, ty, err);
+            finish(j, PROTO_JOB_FAILED, err);
+            save = 1;
+        } else if (rc == 0 && keep) {
+            j->m.rays += rays;
+            j->run_tiles++;
+            J.tiles_rendered++;
+            if (active(j) && spool_tiles_count(j->tiles) == j->ntiles) {
+                finish(j, PROTO_JOB_DONE, NULL);
+                save = done = 1;
+            }
+            push_changed(j);
+        }
+        rt_scene *drop = NULL;
+        if (!active(j) && j->ninflight == 0 && j->scene) {
+            drop = j->scene;
+            j->scene = NULL;
+        }
+        if (save || drop) {
+            pthread_mutex_unlock(&J.lock);
+            if (done) {
+                spool_tiles_sync(j->tiles);
+                log_info("job %" PRIu64 " done: %.3f s rendering, %" PRIu64
+                         " rays", j->m.id, (double)j->m.elapsed_ms / 1000.0,
+                         j->m.rays);
+            }
+            if (save)
+                save_meta(j);
+            rt_scene_free(drop);
+            pthread_mutex_lock(&J.lock);
+        }
+        unref(j);
+    }
+    pthread_mutex_unlock(&J.lock);
+    exrio_encoder_free(enc);
+    free(buf);
+    return NULL;
+}
+
+/* --- intake --------------------------------------------------------- */
+
+static void reject(jobs_submission *s, uint16_t code, const char *msg)
+{
+    jobs_event *e = calloc(1, sizeof *e);
+    unlink(s->upload_path);
+    if (!e)
+        return;
+    e->kind = JOBS_EV_REJECTED;
+    e->conn_id = s->conn_id;
+    e->tag = s->tag;
+    proto_err_set(&e->err, code, "%s", msg);
+    pthread_mutex_lock(&J.lock);
+    push_event(e);
+    pthread_mutex_unlock(&J.lock);
+}
+
+static void accept_event(jobs_submission *s, uint64_t id, int existing)
+{
+    jobs_event *e = calloc(1, sizeof *e);
+    if (!e)
+        return;
+    e->kind = JOBS_EV_ACCEPTED;
+    e->conn_id = s->conn_id;
+    e->tag = s->tag;
+    e->job_id = id;
+    e->existing = existing;
+    pthread_mutex_lock(&J.lock);
+    push_event(e);
+    pthread_mutex_unlock(&J.lock);
+}
+
+static void intake_one(jobs_submission *s)
+{
+    char err[1024];
+    spool_meta *m = &s->meta;
+
+    /* limits and resubmissions first: no work for a refused job */
+    pthread_mutex_lock(&J.lock);
+    uint32_t all = 0, mine = 0;
+    uint64_t same = 0;
+    for (job *j = J.head; j; j = j->next) {
+        if (m->client_token && j->m.client_token == m->client_token &&
+            !strcmp(j->m.owner, m->owner))
+            same = j->m.id;
+        if (!active(j))
+            continue;
+        all++;
+        if (!strcmp(j->m.owner, m->owner))
+            mine++;
+    }
+    int max_all = J.cfg.max_jobs, max_mine = J.cfg.max_jobs_per_owner;
+    pthread_mutex_unlock(&J.lock);
+    if (same) {
+        unlink(s->upload_path);
+        accept_event(s, same, 1);
+        return;
+    }
+    if ((int)all >= max_all) {
+        snprintf(err, sizeof err, "the queue is full (%d jobs queued or running)", max_all);
+        reject(s, PROTO_E_BUSY, err);
+        return;
+    }
+    if ((int)mine >= max_mine) {
+        snprintf(err, sizeof err, "%s already has %d jobs queued or running, "
+                 "the limit", m->owner, max_mine);
+        reject(s, PROTO_E_BUSY, err);
+        return;
+    }
+
+    /* the scene must parse and validate, attachments included */
+    size_t size;
+    uint8_t *base = map_upload(s->upload_path, &size, err, sizeof err);
+    if (!base) {
+        reject(s, PROTO_E_INTERNAL, err);
+        return;
+    }
+    upload_map u = {m, base, size};
+    rt_overrides ov = meta_overrides(m);
+    rt_frame fr;
+    rt_error rerr;
+    int rc = rt_scene_check((const char *)base, m->scene_size, m->scene_name,
+                            resolve_upload, &u, &ov, &fr, &rerr);
+    munmap(base, size);
+    if (rc < 0) {
+        reject(s, PROTO_E_BAD_SCENE, rerr.msg);
+        return;
+    }
+    m->info.width = fr.width;
+    m->info.height = fr.height;
+    m->spp = (uint32_t)fr.spp;
+    m->depth = (uint32_t)fr.depth;
+    if (exrio_info_check(&m->info, err, sizeof err) < 0) {
+        reject(s, PROTO_E_BAD_REQUEST, err);
+        return;
+    }
+    m->id = spool_next_id(J.sp, err, sizeof err);
+    if (!m->id) {
+        reject(s, PROTO_E_INTERNAL, err);
+        return;
+    }
+    m->state = PROTO_JOB_QUEUED;
+    m->submitted_ms = jobs_now_ms();
+    if (spool_commit_job(J.sp, m, s->upload_path, err, sizeof err) < 0) {
+        log_warnx("job %" PRIu64 ": cannot spool it: %s", m->id, err);
+        reject(s, PROTO_E_INTERNAL, err);
+        return;
+    }
+    job *j = job_new(m, err, sizeof err);
+    if (!j) {
+        /* durable but not loadable now: it comes back at the next start */
+        log_warnx("job %" PRIu64 ": %s", m->id, err);
+        reject(s, PROTO_E_INTERNAL, err);
+        return;
+    }
+    pthread_mutex_lock(&J.lock);
+    insert(j);
+    pthread_cond_broadcast(&J.work);
+    pthread_mutex_unlock(&J.lock);
+    log_info("job %" PRIu64 " accepted: %s from %s, %dx%d, %u spp, priority %d%s%s",
+             m->id, m->scene_name[0] ? m->scene_name : "(unnamed scene)", m->owner,
+             m->info.width, m->info.height, m->spp, m->priority,
+             m->label[0] ? ", label " : "", m->label);
+    accept_event(s, m->id, 0);
+}
+
+static void *intake_main(void *arg)
+{
+    pthread_mutex_lock(&J.lock);
+    for (;;) {
+        while (!J.stopping && J.intake_len == 0)
+            pthread_cond_wait(&J.intake_cv, &J.lock);
+        if (J.stopping)
+            break;
+        jobs_submission *s = J.intake[J.intake_head];
+        J.intake_head = (J.intake_head + 1) % J.intake_cap;
+        J.intake_len--;
+        pthread_mutex_unlock(&J.lock);
+        intake_one(s);
+        free(s);
+        pthread_mutex_lock(&J.lock);
+    }
+    pthread_mutex_unlock(&J.lock);
+    return NULL;
+}
+
+void jobs_submit(jobs_submission *s)
+{
+    pthread_mutex_lock(&J.lock);
+    if (J.intake_len == J.intake_cap) {
+        int ncap = J.intake_cap ? 2 * J.intake_cap : 16;
+        jobs_submission **n = malloc(sizeof *n * (size_t)ncap);
+        if (!n) {
+            pthread_mutex_unlock(&J.lock);
+            reject(s, PROTO_E_INTERNAL, "out of memory");
+            free(s);
+            return;
+        }
+        for (int i = 0; i < J.intake_len; i++)
+            n[i] = J.intake[(J.intake_head + i) % J.intake_cap];
+        free(J.intake);
+        J.intake = n;
+        J.intake_head = 0;
+        J.intake_cap = ncap;
+    }
+    J.intake[(J.intake_head + J.intake_len) % J.intake_cap] = s;
+    J.intake_len++;
+    pthread_cond_signal(&J.intake_cv);
+    pthread_mutex_unlock(&J.lock);
+}
+
+/* --- start and stop -------------------------------------------------- */
+
+int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, char *err,
+               size_t errlen)
+{
+    int n = 0;
+    J.sp = sp;
+    J.cfg = *cfg;
+    J.wake_fd = wake_fd;
+    J.stopping = 0;
+    pthread_mutex_lock(&J.lock);
+    int rc = spool_scan(sp, recover_one, &n, err, errlen);
+    pthread_mutex_unlock(&J.lock);
+    if (rc < 0)
+        return -1;
+    if (n)
+        log_info("spool: %d jobs recovered", n);
+    /* killed after its last tile, before it was marked done */
+    for (job *j = J.head; j; j = j->next) {
+        if (active(j) && spool_tiles_count(j->tiles) == j->ntiles) {
+            finish(j, PROTO_JOB_DONE, NULL);
+            save_meta(j);
+        }
+    }
+    J.workers = calloc((size_t)cfg->workers, sizeof *J.workers);
+    if (!J.workers) {
+        snprintf(err, errlen, "out of memory");
+        return -1;
+    }
+    for (J.nworkers = 0; J.nworkers < cfg->workers; J.nworkers++)
+        if (pthread_create(&J.workers[J.nworkers], NULL, worker_main, NULL) != 0) {
+            snprintf(err, errlen, "cannot start worker threads: %s", strerror(errno));
+            jobs_stop();
+            return -1;
+        }
+    if (pthread_create(&J.intake_thread, NULL, intake_main, NULL) != 0) {
+        snprintf(err, errlen, "cannot start the intake thread");
+        jobs_stop();
+        return -1;
+    }
+    return 0;
+}
+
+void jobs_stop(void)
+{
+    pthread_mutex_lock(&J.lock);
+    J.stopping = 1;
+    pthread_cond_broadcast(&J.work);
+    pthread_cond_broadcast(&J.intake_cv);
+    pthread_mutex_unlock(&J.lock);
+    for (int i = 0; i < J.nworkers; i++)
+        pthread_join(J.workers[i], NULL);
+    if (J.intake_thread)
+        pthread_join(J.intake_thread, NULL);
+    J.intake_thread = 0;
+    free(J.workers);
+    J.workers = NULL;
+    J.nworkers = 0;
+    pthread_mutex_lock(&J.lock);
+    /* running jobs keep their tiles; their clocks are saved */
+    for (job *j = J.head; j; j = j->next)
+        stop_clock(j);
+    pthread_mutex_unlock(&J.lock);
+    for (job *j = J.head; j; j = j->next)
+        if (j->m.state == PROTO_JOB_RUNNING)
+            save_meta(j);
+    pthread_mutex_lock(&J.lock);
+    while (J.head) {
+        job *j = J.head;
+        J.head = j->next;
+        j->listed = 0;
+        unref(j);
+    }
+    for (int i = 0; i < J.intake_len; i++) {
+        jobs_submission *s = J.intake[(J.intake_head + i) % J.intake_cap];
+        unlink(s->upload_path);
+        free(s);
+    }
+    free(J.intake);
+    J.intake = NULL;
+    J.intake_len = J.intake_cap = J.intake_head = 0;
+    while (J.ev_head) {
+        jobs_event *e = J.ev_head;
+        J.ev_head = e->next;
+        free(e);
+    }
+    J.ev_tail = NULL;
+    pthread_mutex_unlock(&J.lock);
+}
+
+void jobs_reconfigure(const jobs_config *cfg)
+{
+    pthread_mutex_lock(&J.lock);
+    J.cfg.max_jobs = cfg->max_jobs;
+    J.cfg.max_jobs_per_owner = cfg->max_jobs_per_owner;
+    J.cfg.retention_s = cfg->retention_s;
+    pthread_mutex_unlock(&J.lock);
+}
+
+/* --- queries and changes ------------------------------------------- */
+
+/* Position in the run order among queued jobs (1 = next); 0 if not queued.
+ * Called with J.lock held. */
+static uint32_t queue_pos(const job *q)
+{
+    if (q->m.state != PROTO_JOB_QUEUED)
+        return 0;
+    uint32_t pos = 1;
+    for (job *j = J.head; j; j = j->next)
+        if (j != q && j->m.state == PROTO_JOB_QUEUED &&
+            (j->m.priority > q->m.priority ||
+             (j->m.priority == q->m.priority && j->m.id < q->m.id)))
+            pos++;
+    return pos;
+}
+
+static void snapshot(job *j, jobs_snapshot *s)
+{
+    proto_job_info *i = &s->info;
+    memset(s, 0, sizeof *s);
+    snprintf(s->label, sizeof s->label, "%s", j->m.label);
+    snprintf(s->scene_name, sizeof s->scene_name, "%s", j->m.scene_name);
+    snprintf(s->message, sizeof s->message, "%s", j->m.message);
+    snprintf(s->owner, sizeof s->owner, "%s", j->m.owner);
+    i->job_id = j->m.id;
+    i->priority = j->m.priority;
+    i->tiles_done = spool_tiles_count(j->tiles);
+    i->tiles_total = j->ntiles;
+    i->width = (uint32_t)j->m.info.width;
+    i->height = (uint32_t)j->m.info.height;
+    i->spp = j->m.spp;
+    i->queue_pos = queue_pos(j);
+    i->rays = j->m.rays;
+    i->submitted_ms = j->m.submitted_ms;
+    i->started_ms = j->m.started_ms;
+    i->finished_ms = j->m.finished_ms;
+    i->elapsed_ms = j->run_start > 0 ?
+        j->run_elapsed_base + (uint64_t)((mono() - j->run_start) * 1000.0) :
+        j->m.elapsed_ms;
+    i->eta_ms = -1;
+    if (j->run_start > 0 && j->run_tiles > 0) {
+        double per = (mono() - j->run_start) / j->run_tiles;
+        i->eta_ms = (int64_t)(per * (double)(j->ntiles - i->tiles_done) * 1000.0);
+    } else if (!active(j)) {
+        i->eta_ms = 0;
+    }
+    i->state = j->m.state;
+    i->label = proto_str_from(s->label);
+    i->scene_name = proto_str_from(s->scene_name);
+    i->message = proto_str_from(s->message);
+
+    proto_image_info *ii = &s->image;
+    ii->job_id = j->m.id;
+    ii->width = (uint32_t)j->m.info.width;
+    ii->height = (uint32_t)j->m.info.height;
+    ii->tile_w = (uint32_t)j->m.info.tile_w;
+    ii->tile_h = (uint32_t)j->m.info.tile_h;
+    ii->tiles_x = (uint32_t)exrio_tiles_x(&j->m.info);
+    ii->tiles_y = (uint32_t)exrio_tiles_y(&j->m.info);
+    ii->spp = j->m.spp;
+    ii->depth = j->m.depth;
+    ii->pixel_type = (uint8_t)j->m.info.pixel_type;
+    ii->compression = (uint8_t)j->m.info.compression;
+    ii->channels = PROTO_CHANNELS;
+}
+
+int jobs_snapshot_get(uint64_t id, jobs_snapshot *out)
+{
+    pthread_mutex_lock(&J.lock);
+    job *j = find(id);
+    if (j)
+        snapshot(j, out);
+    pthread_mutex_unlock(&J.lock);
+    return j ? 0 : -1;
+}
+
+uint32_t jobs_foreach(uint32_t mask, uint32_t max,
+                      void (*fn)(void *ctx, const jobs_snapshot *s), void *ctx)
+{
+    jobs_snapshot *s = malloc(sizeof *s);
+    uint32_t n = 0;
+    if (!s)
+        return 0;
+    pthread_mutex_lock(&J.lock);
+    for (job *j = J.head; j; j = j->next) {
+        if (mask && !(mask & (1u << j->m.state)))
+            continue;
+        if (n++ < max) {
+            snapshot(j, s);
+            fn(ctx, s);
+        }
+    }
+    pthread_mutex_unlock(&J.lock);
+    free(s);
+    return n;
+}
+
+int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
+{
+    pthread_mutex_lock(&J.lock);
+    job *j = find(id);
+    if (!j) {
+        pthread_mutex_unlock(&J.lock);
+        proto_err_set(err, PROTO_E_NO_SUCH_JOB, "no job %" PRIu64, id);
+        return -1;
+    }
+    if (!active(j)) {
+        *state = j->m.state;
+        pthread_mutex_unlock(&J.lock);
+        proto_err_set(err, PROTO_E_JOB_STATE, "job %" PRIu64 " is already %s",
+                      id, proto_state_name(*state));
+        return -1;
+    }
+    finish(j, PROTO_JOB_CANCELLED, why);
+    rt_scene *drop = NULL;
+    if (j->ninflight == 0 && !j->loading) {
+        drop = j->scene;
+        j->scene = NULL;
+    }
+    j->refs++;
+    *state = j->m.state;
+    pthread_mutex_unlock(&J.lock);
+    rt_scene_free(drop);
+    save_meta(j);
+    log_info("job %" PRIu64 " cancelled: %s", id, why);
+    pthread_mutex_lock(&J.lock);
+    unref(j);
+    pthread_mutex_unlock(&J.lock);
+    return 0;
+}
+
+int jobs_set_priority(uint64_t id, int32_t prio, uint8_t *state, proto_err *err)
+{
+    pthread_mutex_lock(&J.lock);
+    job *j = find(id);
+    if (!j) {
+        pthread_mutex_unlock(&J.lock);
+        proto_err_set(err, PROTO_E_NO_SUCH_JOB, "no job %" PRIu64, id);
+        return -1;
+    }
+    if (!active(j)) {
+        *state = j->m.state;
+        pthread_mutex_unlock(&J.lock);
+        proto_err_set(err, PROTO_E_JOB_STATE, "job %" PRIu64 " is %s: its "
+                      "priority no longer matters", id, proto_state_name(*state));
+        return -1;
+    }
+    j->m.priority = prio;
+    *state = j->m.state;
+    j->refs++;
+    push_changed(j);
+    pthread_cond_broadcast(&J.work);
+    pthread_mutex_unlock(&J.lock);
+    save_meta(j);
+    log_info("job %" PRIu64 " priority set to %d", id, prio);
+    pthread_mutex_lock(&J.lock);
+    unref(j);
+    pthread_mutex_unlock(&J.lock);
+    return 0;
+}
+
+job *jobs_acquire(uint64_t id)
+{
+    pthread_mutex_lock(&J.lock);
+    job *j = find(id);
+    if (j)
+        j->refs++;
+    pthread_mutex_unlock(&J.lock);
+    return j;
+}
+
+void jobs_release(job *j)
+{
+    if (!j)
+        return;
+    pthread_mutex_lock(&J.lock);
+    unref(j);
+    pthread_mutex_unlock(&J.lock);
+}
+
+uint32_t jobs_ntiles(job *j) { return j->ntiles; }
+int jobs_tile_done(job *j, uint32_t i) { return spool_tiles_has(j->tiles, i); }
+int64_t jobs_tile_read(job *j, uint32_t i, uint8_t *buf, size_t cap)
+{
+    return spool_tiles_read(j->tiles, i, buf, cap);
+}
+
+int jobs_expire(int64_t now_ms)
+{
+    int n = 0;
+    pthread_mutex_lock(&J.lock);
+    int64_t keep_ms = (int64_t)J.cfg.retention_s * 1000;
+    for (job **p = &J.head; *p;) {
+        job *j = *p;
+        if (active(j) || j->loading || j->ninflight ||
+            now_ms - j->m.finished_ms < keep_ms) {
+            p = &j->next;
+            continue;
+        }
+        *p = j->next;
+        j->listed = 0;
+        uint64_t id = j->m.id;
+        if (spool_remove_job(J.sp, id) < 0)
+            log_warn("job %" PRIu64 ": removing it from the spool", id);
+        else
+            log_info("job %" PRIu64 " expired and removed", id);
+        unref(j);
+        n++;
+    }
+    pthread_mutex_unlock(&J.lock);
+    return n;
+}
+
+void jobs_counts_get(jobs_counts *c)
+{
+    memset(c, 0, sizeof *c);
+    pthread_mutex_lock(&J.lock);
+    for (job *j = J.head; j; j = j->next) {
+        switch (j->m.state) {
+        case PROTO_JOB_QUEUED: c->queued++; break;
+        case PROTO_JOB_RUNNING: c->running++; break;
+        case PROTO_JOB_DONE: c->done++; break;
+        case PROTO_JOB_FAILED: c->failed++; break;
+        case PROTO_JOB_CANCELLED: c->cancelled++; break;
+        }
+    }
+    c->workers = (uint32_t)J.nworkers;
+    c->busy = (uint32_t)J.busy;
+    c->tiles_rendered = J.tiles_rendered;
+    pthread_mutex_unlock(&J.lock);
+}

@@ -1,0 +1,128 @@
+/*
+ * jobs.h -- the job table, the scheduler and the threads that do the work.
+ *
+ * Three kinds of thread meet here:
+ *  - the event loop (server.c), which submits, queries and changes jobs and
+ *    never blocks on rendering or disk-heavy work;
+ *  - one intake thread, which validates an uploaded scene and makes the
+ *    job durable in the spool before it may be acknowledged;
+ *  - the render workers, which build a job's scene when it comes up, then
+ *    take its tiles one at a time (highest priority first, then submission
+ *    order), render, encode and append them to the spool.
+ * Workers and intake never touch a socket: what the loop must know comes
+ * back as events, with a write to the wake-up fd.
+ *
+ * One mutex guards the table. A job is reference counted so that a stream
+ * can keep reading its tiles while the job is expired or cancelled.
+ */
+#ifndef TESSERA_JOBS_H
+#define TESSERA_JOBS_H
+
+#include <limits.h>
+#include <stdint.h>
+
+#include "daemon/spool.h"
+#include "proto/proto.h"
+
+typedef struct job job;
+
+/* A submission handed to the intake thread. meta holds what the client
+ * asked for (priority, label, scene name, owner, overrides, output, token,
+ * scene_size and the attachment manifest); upload_path the file holding
+ * the scene followed by the attachments. */
+typedef struct jobs_submission {
+    uint64_t conn_id;           /* who asked, for the reply event */
+    uint32_t tag;
+    spool_meta meta;
+    char upload_path[PATH_MAX];
+} jobs_submission;
+
+enum jobs_event_kind {
+    JOBS_EV_ACCEPTED,           /* job_id is durable; reply to conn_id */
+    JOBS_EV_REJECTED,           /* err says why; reply to conn_id */
+    JOBS_EV_CHANGED             /* job_id has new tiles or a new state */
+};
+
+typedef struct jobs_event {
+    enum jobs_event_kind kind;
+    uint64_t conn_id;
+    uint32_t tag;
+    uint64_t job_id;
+    int existing;               /* ACCEPTED: the client token matched */
+    proto_err err;
+    struct jobs_event *next;
+} jobs_event;
+
+typedef struct jobs_config {
+    int workers;                /* render threads */
+    int max_jobs;               /* queued + running */
+    int max_jobs_per_owner;
+    int retention_s;
+} jobs_config;
+
+/* Recovers the spool (every job in it comes back: finished ones stay
+ * fetchable, unfinished ones are queued again and render only the tiles
+ * they lack), then starts the intake thread and the workers. Events are
+ * announced by writing 1 to the eventfd wake_fd. */
+int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, char *err,
+               size_t errlen);
+
+/* Stops the threads: workers finish the tile they are on (it is kept),
+ * nothing new starts. Then frees the table. */
+void jobs_stop(void);
+
+/* Settings that a reload may change. */
+void jobs_reconfigure(const jobs_config *cfg);
+
+/* Takes ownership of s (freed by the intake thread). */
+void jobs_submit(jobs_submission *s);
+
+/* Takes every pending event, oldest first; free each with free(). */
+jobs_event *jobs_events_take(void);
+
+/* Fills *out with a snapshot of job id; string views point into the
+ * caller-provided holder (valid until its next use). -1 if no such job. */
+typedef struct jobs_snapshot {
+    proto_job_info info;
+    proto_image_info image;
+    char label[PROTO_MAX_LABEL + 1];
+    char scene_name[PROTO_MAX_NAME + 1];
+    char message[PROTO_MAX_MESSAGE];
+    char owner[64];
+} jobs_snapshot;
+
+int jobs_snapshot_get(uint64_t id, jobs_snapshot *out);
+
+/* Calls fn for every job whose state bit is in mask (0: all), in id order,
+ * up to max jobs; returns how many matched in all. */
+uint32_t jobs_foreach(uint32_t mask, uint32_t max,
+                      void (*fn)(void *ctx, const jobs_snapshot *s), void *ctx);
+
+/* Changes; each returns 0 or -1 with err (NO_SUCH_JOB, JOB_STATE...). */
+int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err);
+int jobs_set_priority(uint64_t id, int32_t prio, uint8_t *state, proto_err *err);
+
+/* Holds job id for streaming (NULL if none). Release with jobs_release. */
+job *jobs_acquire(uint64_t id);
+void jobs_release(job *j);
+
+/* For a held job: its tile count, whether tile i is in the spool, and its
+ * chunk read into buf (returns the length, or -1). */
+uint32_t jobs_ntiles(job *j);
+int jobs_tile_done(job *j, uint32_t i);
+int64_t jobs_tile_read(job *j, uint32_t i, uint8_t *buf, size_t cap);
+
+/* Removes finished jobs past their retention; returns how many. */
+int jobs_expire(int64_t now_ms);
+
+/* Counters for status displays. */
+typedef struct jobs_counts {
+    uint32_t queued, running, done, failed, cancelled;
+    uint32_t workers, busy;
+    uint64_t tiles_rendered;
+} jobs_counts;
+void jobs_counts_get(jobs_counts *c);
+
+int64_t jobs_now_ms(void);
+
+#endif

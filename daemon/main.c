@@ -1,0 +1,158 @@
+/*
+ * main.c -- tesserad's entry point: the command line and the subcommands.
+ *
+ *   tesserad [--config FILE] [--KEY VALUE ...]   serve jobs (server.c)
+ *   tesserad render SCENE -o OUT.exr [...]       render one frame (oneshot.c)
+ *
+ * Settings come from the built-in defaults, then the config file, then the
+ * command line; every config key is also a flag (config.c's table).
+ */
+#include <getopt.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "daemon/config.h"
+#include "daemon/daemon.h"
+#include "daemon/log.h"
+#include "daemon/server.h"
+#include "render/render.h"
+
+static int g_argc;
+static char **g_argv;
+
+static void usage(FILE *f)
+{
+    fprintf(f,
+"usage: tesserad [--config FILE] [options]     serve render jobs\n"
+"       tesserad render SCENE.json -o OUT.exr   render one frame to a file\n"
+"       tesserad --version | --help\n"
+"\n"
+"Serving options (each is also a config file key, with '_' for '-'):\n"
+"  -c, --config FILE            read settings from FILE (key = value lines)\n"
+"      --print-config           print the resulting settings and exit\n");
+    for (int i = 0; i < config_nkeys(); i++) {
+        char flag[96];
+        snprintf(flag, sizeof flag, "--%s %s", config_key_name(i), config_key_arg(i));
+        for (char *p = flag + 2; *p && *p != ' '; p++)
+            if (*p == '_')
+                *p = '-';
+        fprintf(f, "      %-26s %s\n", flag, config_key_help(i));
+    }
+    fprintf(f,
+"\n"
+"'tesserad render --help' lists the one-shot options. Signals: SIGTERM or\n"
+"SIGINT stop the daemon (accepted jobs stay in the spool), SIGHUP reloads\n"
+"the config file. Exit status: 0 stopped cleanly, %d usage or config error,\n"
+"%d cannot listen, %d cannot use the spool.\n",
+            EX_USAGE, EX_UNAVAILABLE, EX_CANTCREAT);
+}
+
+/*
+ * Builds the configuration from defaults, the config file and the command
+ * line (g_argv). With print set, --print-config was given. Returns 0, or -1
+ * with err set.
+ */
+static int build_config(config *c, int *print, char *err, size_t errlen)
+{
+    int nk = config_nkeys();
+    struct option *opts = calloc((size_t)nk + 4, sizeof *opts);
+    char (*names)[64] = calloc((size_t)nk, sizeof *names);
+    const char *config_path = NULL;
+    int rc = -1, ch, idx;
+
+    if (!opts || !names) {
+        snprintf(err, errlen, "out of memory");
+        goto out;
+    }
+    for (int i = 0; i < nk; i++) {
+        snprintf(names[i], sizeof names[i], "%s", config_key_name(i));
+        for (char *p = names[i]; *p; p++)
+            if (*p == '_')
+                *p = '-';
+        opts[i] = (struct option){names[i], required_argument, NULL, 1000 + i};
+    }
+    opts[nk] = (struct option){"config", required_argument, NULL, 'c'};
+    opts[nk + 1] = (struct option){"print-config", no_argument, NULL, 'p'};
+    opts[nk + 2] = (struct option){"help", no_argument, NULL, 'h'};
+
+    /* first pass: only find the config file */
+    optind = 1;
+    opterr = 0;
+    while ((ch = getopt_long(g_argc, g_argv, "c:h", opts, &idx)) != -1) {
+        if (ch == 'c')
+            config_path = optarg;
+        else if (ch == '?') {
+            snprintf(err, errlen, "unknown option '%s' (see --help)",
+                     g_argv[optind - 1]);
+            goto out;
+        }
+    }
+    if (optind < g_argc) {
+        snprintf(err, errlen, "unexpected argument '%s' (see --help)", g_argv[optind]);
+        goto out;
+    }
+    config_defaults(c);
+    if (config_path && config_load(c, config_path, err, errlen) < 0)
+        goto out;
+    /* second pass: flags override the file */
+    optind = 1;
+    while ((ch = getopt_long(g_argc, g_argv, "c:h", opts, &idx)) != -1) {
+        if (ch >= 1000) {
+            char msg[512];
+            if (config_set(c, config_key_name(ch - 1000), optarg, msg, sizeof msg) < 0) {
+                snprintf(err, errlen, "--%s", msg);
+                for (char *p = err + 2; *p && *p != ':'; p++)
+                    if (*p == '_')
+                        *p = '-';
+                goto out;
+            }
+        } else if (ch == 'p' && print) {
+            *print = 1;
+        } else if (ch == 'h') {
+            usage(stdout);
+            exit(0);
+        }
+    }
+    rc = 0;
+out:
+    free(opts);
+    free(names);
+    return rc;
+}
+
+static int reload_config(config *out, char *err, size_t errlen)
+{
+    return build_config(out, NULL, err, errlen);
+}
+
+int main(int argc, char **argv)
+{
+    if (argc >= 2 && !strcmp(argv[1], "render"))
+        return oneshot_main(argc - 1, argv + 1);
+    if (argc >= 2 && (!strcmp(argv[1], "--version") || !strcmp(argv[1], "-V"))) {
+        printf("tesserad: %s\n", rt_version());
+        return 0;
+    }
+    g_argc = argc;
+    g_argv = argv;
+    if (argc >= 2 && !strcmp(argv[1], "serve")) {   /* optional verb */
+        g_argv = argv + 1;
+        g_argc = argc - 1;
+    }
+
+    config cfg;
+    char err[1024];
+    int print = 0;
+    if (build_config(&cfg, &print, err, sizeof err) < 0) {
+        fprintf(stderr, "tesserad: %s\n", err);
+        return EX_USAGE;
+    }
+    if (print) {
+        config_dump(&cfg, stdout);
+        return 0;
+    }
+    log_init((enum log_level)cfg.log_level, getenv("JOURNAL_STREAM") != NULL);
+    return server_run(&cfg, reload_config);
+}

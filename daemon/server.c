@@ -1,0 +1,1224 @@
+/*
+ * server.c -- the event loop: listeners, connections, frames, streams.
+ *
+ * One thread owns every socket. Each connection is a small state machine
+ * (handshake, ready, uploading) driven by conn_input(), which takes whole
+ * frames out of its receive buffer: a header is read whole and its length
+ * checked against the type's limit before its payload is buffered. Replies
+ * go into a bounded output queue; tiles are pulled from the spool into it
+ * only while it is nearly empty, so a slow reader holds a few tiles in
+ * memory, never a whole image, and never delays anyone else.
+ *
+ * Work reaches the render threads through jobs.c; their news comes back
+ * as events on an eventfd. Nothing here renders, validates scenes or
+ * fsyncs on the hot path.
+ */
+#define _GNU_SOURCE     /* accept4, struct ucred */
+#include <arpa/inet.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <inttypes.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/epoll.h>
+#include <sys/eventfd.h>
+#include <sys/signalfd.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <unistd.h>
+
+#include "daemon/daemon.h"
+#include "daemon/jobs.h"
+#include "daemon/log.h"
+#include "daemon/server.h"
+#include "proto/proto.h"
+#include "render/render.h"
+
+/* Refill a connection's output with tiles only below this many pending
+ * bytes: enough to keep a fast link busy, little for a slow one to pin. */
+#define OUT_LOW_WATER   (2u * 1024u * 1024u)
+
+/* Loop tick: timeouts and progress pacing are checked this often. */
+#define TICK_MS         100
+
+enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
+
+typedef struct stream {
+    job *j;
+    uint64_t job_id;
+    uint32_t flags;             /* PROTO_STREAM_* */
+    uint32_t tag;               /* of the request that opened it */
+    uint8_t *sent;              /* tiles the client has */
+    uint32_t ntiles, nsent, scan;
+    int info_sent;
+    int64_t last_progress_ms;
+    uint32_t last_progress_done;
+    uint8_t last_progress_state;
+} stream;
+
+typedef struct conn {
+    uint64_t id;
+    int fd;
+    enum conn_state state;
+    char owner[64];
+    char peer[80];
+    uint8_t *rbuf;
+    size_t rlen, rcap;
+    proto_buf out;
+    int want_out;               /* EPOLLOUT is armed */
+    int closing;                /* close once out is flushed */
+    stream streams[PROTO_MAX_STREAMS];
+    int nstreams;
+    /* upload */
+    int upload_fd;
+    uint64_t upload_total, upload_got;
+    uint32_t upload_tag, upload_flags;
+    jobs_submission *pending;
+    int awaiting;               /* submissions handed to intake */
+    int64_t created_ms, last_rx_ms, stall_ms;
+    struct conn *next;
+} conn;
+
+static struct {
+    config cfg;
+    server_reload_fn reload;
+    int ep, wake_fd, sig_fd;
+    int tcp_fd, unix_fd;
+    conn *conns;
+    int nconns;
+    uint64_t next_conn_id;
+    int stopping;
+    spool *sp;
+    uint8_t *tilebuf;           /* one maximal tile, for spool reads */
+} S;
+
+static void conn_close(conn *c, const char *why);
+
+/* --- output ---------------------------------------------------------- */
+
+static void arm_output(conn *c)
+{
+    int want = proto_buf_size(&c->out) > 0;
+    if (want == c->want_out)
+        return;
+    struct epoll_event ev = {.events = EPOLLIN | (want ? EPOLLOUT : 0),
+                             .data.ptr = c};
+    if (epoll_ctl(S.ep, EPOLL_CTL_MOD, c->fd, &ev) == 0)
+        c->want_out = want;
+}
+
+/* Writes what it can. Returns -1 when the connection died. */
+static int flush_out(conn *c)
+{
+    while (proto_buf_size(&c->out) > 0) {
+        ssize_t w = send(c->fd, proto_buf_pending(&c->out),
+                         proto_buf_size(&c->out), MSG_NOSIGNAL);
+        if (w < 0) {
+            if (errno == EINTR)
+                continue;
+            if (errno == EAGAIN || errno == EWOULDBLOCK)
+                break;
+            return -1;
+        }
+        proto_buf_consume(&c->out, (size_t)w);
+        c->stall_ms = 0;
+    }
+    if (proto_buf_size(&c->out) > 0 && !c->stall_ms)
+        c->stall_ms = jobs_now_ms();
+    arm_output(c);
+    return 0;
+}
+
+static int send_msg(conn *c, proto_msg *m)
+{
+    proto_err err;
+    if (proto_encode(&c->out, m, &err) < 0) {
+        log_warnx("%s: cannot queue %s: %s", c->peer, proto_type_name(m->type),
+                  err.msg);
+        return -1;
+    }
+    return 0;
+}
+
+/* Queues an ERROR frame for e; a fatal one closes the connection once the
+ * output is flushed. */
+static void send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e)
+{
+    proto_msg m = {.type = PROTO_ERROR, .tag = tag};
+    m.u.error.job_id = job_id;
+    m.u.error.code = e->code;
+    m.u.error.fatal = e->fatal;
+    m.u.error.message = proto_str_from(e->msg);
+    send_msg(c, &m);
+    if (e->fatal)
+        c->closing = 1;
+}
+
+/* The same with the code's default fatality. */
+static void send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
+                       const char *msg)
+{
+    proto_err e;
+    proto_err_set(&e, code, "%s", msg);
+    send_err(c, tag, job_id, &e);
+}
+
+/* --- streams --------------------------------------------------------- */
+
+static void stream_close(conn *c, int k)
+{
+    stream *s = &c->streams[k];
+    jobs_release(s->j);
+    free(s->sent);
+    c->streams[k] = c->streams[--c->nstreams];
+    memset(&c->streams[c->nstreams], 0, sizeof(stream));
+}
+
+/* Opens a stream of job id on c. have (may be empty) marks tiles the client
+ * already holds. Returns 0, or -1 after sending an ERROR. */
+static int stream_open(conn *c, uint32_t tag, uint64_t id, uint32_t flags,
+                       const proto_bytes *have)
+{
+    for (int k = 0; k < c->nstreams; k++)
+        if (c->streams[k].job_id == id) {
+            send_error(c, tag, id, PROTO_E_BAD_REQUEST,
+                       "this connection already streams that job");
+            return -1;
+        }
+    if (c->nstreams == PROTO_MAX_STREAMS) {
+        send_error(c, tag, id, PROTO_E_BUSY, "too many jobs streamed on one "
+                   "connection");
+        return -1;
+    }
+    job *j = jobs_acquire(id);
+    if (!j) {
+        char msg[64];
+        snprintf(msg, sizeof msg, "no job %" PRIu64, id);
+        send_error(c, tag, id, PROTO_E_NO_SUCH_JOB, msg);
+        return -1;
+    }
+    stream *s = &c->streams[c->nstreams];
+    memset(s, 0, sizeof *s);
+    s->j = j;
+    s->job_id = id;
+    s->flags = flags;
+    s->tag = tag;
+    s->ntiles = jobs_ntiles(j);
+    s->sent = calloc(proto_bitmap_bytes(s->ntiles), 1);
+    if (!s->sent) {
+        jobs_release(j);
+        send_error(c, tag, id, PROTO_E_INTERNAL, "out of memory");
+        return -1;
+    }
+    if (have && have->len) {
+        proto_attach a = {.job_id = id, .flags = flags, .have = *have};
+        proto_err err;
+        if (proto_attach_check(&a, s->ntiles, &err) < 0) {
+            free(s->sent);
+            jobs_release(j);
+            send_err(c, tag, id, &err);
+            return -1;
+        }
+        memcpy(s->sent, have->ptr, have->len);
+        for (uint32_t i = 0; i < s->ntiles; i++)
+            s->nsent += (uint32_t)proto_bitmap_get(s->sent, have->len, i);
+    }
+    c->nstreams++;
+    return 0;
+}
+
+static void fill_progress(proto_msg *m, uint32_t tag, const jobs_snapshot *snap)
+{
+    memset(m, 0, sizeof *m);
+    m->type = PROTO_PROGRESS;
+    m->tag = tag;
+    proto_progress *p = &m->u.progress;
+    p->job_id = snap->info.job_id;
+    p->tiles_done = snap->info.tiles_done;
+    p->tiles_total = snap->info.tiles_total;
+    p->rays = snap->info.rays;
+    p->elapsed_ms = snap->info.elapsed_ms;
+    p->eta_ms = snap->info.eta_ms;
+    p->queue_pos = snap->info.queue_pos;
+    p->state = snap->info.state;
+}
+
+/* Moves stream k forward: image info, tiles while the output has room,
+ * paced progress, and the end. Returns 1 if the stream closed. */
+static int stream_pump(conn *c, int k, int64_t now)
+{
+    stream *s = &c->streams[k];
+    jobs_snapshot snap;
+    proto_msg m;
+
+    if (jobs_snapshot_get(s->job_id, &snap) < 0) {
+        send_error(c, s->tag, s->job_id, PROTO_E_NO_SUCH_JOB,
+                   "the job expired while streaming");
+        stream_close(c, k);
+        return 1;
+    }
+    if (!s->info_sent) {
+        memset(&m, 0, sizeof m);
+        m.type = PROTO_IMAGE_INFO;
+        m.tag = s->tag;
+        m.u.image_info = snap.image;
+        if (send_msg(c, &m) < 0)
+            return 0;
+        s->info_sent = 1;
+    }
+    if (s->flags & PROTO_STREAM_TILES) {
+        while (s->nsent < s->ntiles && proto_buf_size(&c->out) < OUT_LOW_WATER) {
+            size_t bl = proto_bitmap_bytes(s->ntiles);
+            while (s->scan < s->ntiles && proto_bitmap_get(s->sent, bl, s->scan))
+                s->scan++;
+            uint32_t i = s->scan;
+            while (i < s->ntiles && (proto_bitmap_get(s->sent, bl, i) ||
+                                     !jobs_tile_done(s->j, i)))
+                i++;
+            if (i >= s->ntiles)
+                break;          /* nothing new rendered yet */
+            int64_t n = jobs_tile_read(s->j, i, S.tilebuf, PROTO_MAX_TILE_BYTES);
+            if (n < 0) {
+                log_warnx("job %" PRIu64 ": tile %u unreadable in the spool",
+                          s->job_id, i);
+                send_error(c, s->tag, s->job_id, PROTO_E_INTERNAL,
+                           "a tile could not be read from the spool");
+                stream_close(c, k);
+                return 1;
+            }
+            memset(&m, 0, sizeof m);
+            m.type = PROTO_TILE;
+            m.tag = s->tag;
+            m.u.tile.job_id = s->job_id;
+            m.u.tile.tx = i % snap.image.tiles_x;
+            m.u.tile.ty = i / snap.image.tiles_x;
+            m.u.tile.chunk.ptr = S.tilebuf;
+            m.u.tile.chunk.len = (uint32_t)n;
+            if (send_msg(c, &m) < 0)
+                break;
+            proto_bitmap_set(s->sent, bl, i);
+            s->nsent++;
+        }
+    }
+    int final = snap.info.state == PROTO_JOB_DONE ||
+                snap.info.state == PROTO_JOB_FAILED ||
+                snap.info.state == PROTO_JOB_CANCELLED;
+    if ((s->flags & PROTO_STREAM_PROGRESS) && !final &&
+        (snap.info.tiles_done != s->last_progress_done ||
+         snap.info.state != s->last_progress_state ||
+         now - s->last_progress_ms >= PROTO_PROGRESS_MAX_S * 1000) &&
+        now - s->last_progress_ms >= PROTO_PROGRESS_MIN_MS) {
+        fill_progress(&m, s->tag, &snap);
+        if (send_msg(c, &m) == 0) {
+            s->last_progress_ms = now;
+            s->last_progress_done = snap.info.tiles_done;
+            s->last_progress_state = snap.info.state;
+        }
+    }
+    /* the end comes after every tile the client lacks (for DONE) */
+    if (final && (snap.info.state != PROTO_JOB_DONE ||
+                  !(s->flags & PROTO_STREAM_TILES) || s->nsent == s->ntiles)) {
+        if (s->flags & PROTO_STREAM_PROGRESS) {
+            fill_progress(&m, s->tag, &snap);
+            send_msg(c, &m);
+        }
+        memset(&m, 0, sizeof m);
+        m.type = PROTO_END;
+        m.tag = s->tag;
+        m.u.end.job_id = s->job_id;
+        m.u.end.rays = snap.info.rays;
+        m.u.end.elapsed_ms = snap.info.elapsed_ms;
+        m.u.end.state = snap.info.state;
+        m.u.end.message = proto_str_from(snap.message);
+        if (send_msg(c, &m) < 0)
+            return 0;
+        stream_close(c, k);
+        return 1;
+    }
+    return 0;
+}
+
+static void conn_pump(conn *c, int64_t now)
+{
+    for (int k = 0; k < c->nstreams;)
+        if (!stream_pump(c, k, now))
+            k++;
+    if (flush_out(c) < 0)
+        conn_close(c, "write failed");
+}
+
+/* --- requests ------------------------------------------------------------ */
+
+static void upload_reset(conn *c)
+{
+    if (c->upload_fd >= 0) {
+        close(c->upload_fd);
+        c->upload_fd = -1;
+    }
+    if (c->pending) {
+        unlink(c->pending->upload_path);
+        free(c->pending);
+        c->pending = NULL;
+    }
+    c->state = C_READY;
+}
+
+static void on_submit(conn *c, const proto_msg *m)
+{
+    const proto_submit *sb = &m->u.submit;
+    char err[512];
+
+    if (sb->pixel_type != PROTO_PIXEL_HALF && sb->pixel_type != PROTO_PIXEL_FLOAT) {
+        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, "SUBMIT: pixel type must be "
+                   "1 (half) or 2 (float)");
+        return;
+    }
+    uint64_t total = sb->scene_size;
+    for (uint32_t i = 0; i < sb->nattachments; i++)
+        total += sb->attachments[i].size;
+    if (total > PROTO_MAX_SCENE_BYTES + PROTO_MAX_UPLOAD_BYTES) {
+        send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
+        return;
+    }
+    jobs_submission *js = calloc(1, sizeof *js);
+    if (!js) {
+        send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
+        return;
+    }
+    spool_meta *mt = &js->meta;
+    mt->priority = sb->priority;
+    snprintf(mt->label, sizeof mt->label, "%.*s", (int)sb->label.len, sb->label.ptr);
+    snprintf(mt->scene_name, sizeof mt->scene_name, "%.*s",
+             (int)sb->scene_name.len, sb->scene_name.ptr);
+    if (!mt->scene_name[0])
+        snprintf(mt->scene_name, sizeof mt->scene_name, "scene.json");
+    snprintf(mt->owner, sizeof mt->owner, "%s", c->owner);
+    mt->client_token = sb->client_token;
+    mt->ov_width = (int32_t)sb->width;
+    mt->ov_height = (int32_t)sb->height;
+    mt->ov_spp = (int32_t)sb->spp;
+    mt->ov_depth = sb->depth;
+    mt->info.tile_w = sb->tile_w ? (int)sb->tile_w : S.cfg.tile;
+    mt->info.tile_h = sb->tile_h ? (int)sb->tile_h : S.cfg.tile;
+    mt->info.pixel_type = sb->pixel_type;
+    mt->info.compression = sb->compression;
+    /* sizes come from the scene later; check the rest now */
+    exrio_info probe = mt->info;
+    probe.width = probe.height = 1;
+    if (exrio_info_check(&probe, err, sizeof err) < 0) {
+        free(js);
+        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
+        return;
+    }
+    mt->scene_size = sb->scene_size;
+    mt->nattach = sb->nattachments;
+    for (uint32_t i = 0; i < sb->nattachments; i++) {
+        snprintf(mt->attach_name[i], sizeof mt->attach_name[i], "%.*s",
+                 (int)sb->attachments[i].name.len, sb->attachments[i].name.ptr);
+        mt->attach_size[i] = sb->attachments[i].size;
+    }
+    js->conn_id = c->id;
+    js->tag = m->tag;
+    c->upload_fd = spool_upload_create(S.sp, js->upload_path,
+                                       sizeof js->upload_path, err, sizeof err);
+    if (c->upload_fd < 0) {
+        free(js);
+        log_warnx("upload: %s", err);
+        send_error(c, m->tag, 0, PROTO_E_INTERNAL, "the spool cannot take uploads");
+        return;
+    }
+    c->pending = js;
+    c->upload_total = total;
+    c->upload_got = 0;
+    c->upload_tag = m->tag;
+    c->upload_flags = sb->flags;
+    c->state = C_UPLOAD;
+}
+
+static void on_data(conn *c, const proto_msg *m)
+{
+    const proto_data *d = &m->u.data;
+    if (d->offset != c->upload_got || d->bytes.len > c->upload_total - c->upload_got) {
+        char msg[160];
+        snprintf(msg, sizeof msg, "DATA: offset %" PRIu64 " with %u bytes, "
+                 "expected offset %" PRIu64 " and at most %" PRIu64 " bytes",
+                 d->offset, d->bytes.len, c->upload_got,
+                 c->upload_total - c->upload_got);
+        upload_reset(c);
+        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, msg);
+        return;
+    }
+    const uint8_t *p = d->bytes.ptr;
+    size_t n = d->bytes.len;
+    while (n > 0) {
+        ssize_t w = write(c->upload_fd, p, n);
+        if (w < 0 && errno == EINTR)
+            continue;
+        if (w <= 0) {
+            log_warn("upload to the spool");
+            upload_reset(c);
+            send_error(c, m->tag, 0, PROTO_E_INTERNAL, "the spool cannot take "
+                       "the upload (disk full?)");
+            return;
+        }
+        p += w;
+        n -= (size_t)w;
+    }
+    c->upload_got += d->bytes.len;
+}
+
+static void on_submit_end(conn *c, const proto_msg *m)
+{
+    if (c->upload_got != c->upload_total) {
+        char msg[160];
+        snprintf(msg, sizeof msg, "SUBMIT_END after %" PRIu64 " of %" PRIu64
+                 " announced bytes", c->upload_got, c->upload_total);
+        upload_reset(c);
+        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, msg);
+        return;
+    }
+    close(c->upload_fd);
+    c->upload_fd = -1;
+    jobs_submission *js = c->pending;
+    c->pending = NULL;
+    c->state = C_READY;
+    c->awaiting++;
+    /* the stream flags ride on the tag's reply; keep them in the meta's
+     * unused slot until ACCEPTED comes back */
+    js->meta.ov_depth = js->meta.ov_depth;
+    c->upload_tag = m->tag;
+    jobs_submit(js);
+}
+
+typedef struct list_ctx {
+    proto_job_info *jobs;
+    jobs_snapshot *snaps;
+    uint32_t n;
+} list_ctx;
+
+static void list_one(void *ctx, const jobs_snapshot *s)
+{
+    list_ctx *l = ctx;
+    l->snaps[l->n] = *s;
+    l->jobs[l->n] = s->info;
+    /* views must point into our copy, not the caller's scratch */
+    l->jobs[l->n].label = proto_str_from(l->snaps[l->n].label);
+    l->jobs[l->n].scene_name = proto_str_from(l->snaps[l->n].scene_name);
+    l->jobs[l->n].message = proto_str_from(l->snaps[l->n].message);
+    l->n++;
+}
+
+static void on_list(conn *c, const proto_msg *m)
+{
+    uint32_t cap = PROTO_MAX_LIST_JOBS;
+    list_ctx l = {calloc(cap, sizeof *l.jobs), calloc(cap, sizeof *l.snaps), 0};
+    if (!l.jobs || !l.snaps) {
+        free(l.jobs);
+        free(l.snaps);
+        send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
+        return;
+    }
+    uint32_t total = jobs_foreach(m->u.list.state_mask, cap, list_one, &l);
+    proto_msg r = {.type = PROTO_LIST_REPLY, .tag = m->tag};
+    r.u.list_reply.total = total;
+    r.u.list_reply.count = l.n;
+    r.u.list_reply.jobs = l.jobs;
+    send_msg(c, &r);
+    free(l.jobs);
+    free(l.snaps);
+}
+
+static int owner_may_change(const conn *c, const jobs_snapshot *s)
+{
+    return !strcmp(c->owner, s->owner) || !strcmp(c->owner, "uid:0");
+}
+
+static void on_request(conn *c, const proto_msg *m)
+{
+    proto_msg r;
+    proto_err err;
+    jobs_snapshot *snap = NULL;
+    uint8_t state;
+
+    switch (m->type) {
+    case PROTO_PING:
+        memset(&r, 0, sizeof r);
+        r.type = PROTO_PONG;
+        r.tag = m->tag;
+        r.u.ping = m->u.ping;
+        send_msg(c, &r);
+        return;
+    case PROTO_SUBMIT:
+        on_submit(c, m);
+        return;
+    case PROTO_ATTACH:
+        if (stream_open(c, m->tag, m->u.attach.job_id, m->u.attach.flags,
+                        &m->u.attach.have) == 0)
+            log_debug("%s: attached to job %" PRIu64, c->peer, m->u.attach.job_id);
+        return;
+    case PROTO_STATUS:
+        snap = malloc(sizeof *snap);
+        if (!snap || jobs_snapshot_get(m->u.job.job_id, snap) < 0) {
+            char msg[64];
+            snprintf(msg, sizeof msg, "no job %" PRIu64, m->u.job.job_id);
+            send_error(c, m->tag, m->u.job.job_id, PROTO_E_NO_SUCH_JOB, msg);
+        } else {
+            memset(&r, 0, sizeof r);
+            r.type = PROTO_STATUS_REPLY;
+            r.tag = m->tag;
+            r.u.status = snap->info;
+            send_msg(c, &r);
+        }
+        free(snap);
+        return;
+    case PROTO_LIST:
+        on_list(c, m);
+        return;
+    case PROTO_CANCEL:
+    case PROTO_SET_PRIORITY: {
+        uint64_t id = m->type == PROTO_CANCEL ? m->u.job.job_id
+                                              : m->u.set_priority.job_id;
+        snap = malloc(sizeof *snap);
+        int rc;
+        if (!snap || jobs_snapshot_get(id, snap) < 0) {
+            rc = -1;
+            proto_err_set(&err, PROTO_E_NO_SUCH_JOB, "no job %" PRIu64, id);
+        } else if (!owner_may_change(c, snap)) {
+            rc = -1;
+            proto_err_set(&err, PROTO_E_PERMISSION, "job %" PRIu64 " belongs to %s",
+                          id, snap->owner);
+        } else if (m->type == PROTO_CANCEL) {
+            char why[96];
+            snprintf(why, sizeof why, "cancelled by %s", c->owner);
+            rc = jobs_cancel(id, why, &state, &err);
+        } else {
+            rc = jobs_set_priority(id, m->u.set_priority.priority, &state, &err);
+        }
+        free(snap);
+        if (rc < 0) {
+            send_err(c, m->tag, id, &err);
+            return;
+        }
+        memset(&r, 0, sizeof r);
+        r.type = PROTO_OK;
+        r.tag = m->tag;
+        r.u.ok.job_id = id;
+        r.u.ok.state = state;
+        send_msg(c, &r);
+        return;
+    }
+    default:
+        send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "that message is not expected "
+                   "from a client now");
+        return;
+    }
+}
+
+static void on_hello(conn *c, const proto_msg *m)
+{
+    const proto_hello *h = &m->u.hello;
+    if (h->min_version > PROTO_VERSION || h->max_version < PROTO_VERSION) {
+        char msg[160];
+        snprintf(msg, sizeof msg, "this server speaks protocol version %d only; "
+                 "the client offers %u..%u", PROTO_VERSION, h->min_version,
+                 h->max_version);
+        send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
+        c->closing = 1;
+        return;
+    }
+    if (h->auth_method != PROTO_AUTH_NONE) {
+        send_error(c, m->tag, 0, PROTO_E_AUTH, "no authentication method is "
+                   "enabled on this server; use method 0 (none)");
+        c->closing = 1;
+        return;
+    }
+    proto_msg r = {.type = PROTO_HELLO_OK, .tag = m->tag};
+    r.u.hello_ok.version = PROTO_VERSION;
+    char sw[PROTO_MAX_SOFTWARE];
+    snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
+    r.u.hello_ok.software = proto_str_from(sw);
+    send_msg(c, &r);
+    c->state = C_READY;
+    log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
+}
+
+/* Handles one decoded frame according to the connection's state. */
+static void on_frame(conn *c, const proto_msg *m)
+{
+    switch (c->state) {
+    case C_HANDSHAKE:
+        if (m->type != PROTO_HELLO) {
+            send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "the first message must "
+                       "be HELLO");
+            c->closing = 1;
+            return;
+        }
+        on_hello(c, m);
+        return;
+    case C_UPLOAD:
+        if (m->type == PROTO_DATA)
+            on_data(c, m);
+        else if (m->type == PROTO_SUBMIT_END)
+            on_submit_end(c, m);
+        else if (m->type == PROTO_PING)
+            on_request(c, m);
+        else {
+            upload_reset(c);
+            send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "only DATA and "
+                       "SUBMIT_END may follow SUBMIT; the upload is dropped");
+        }
+        return;
+    case C_READY:
+        if (m->type == PROTO_HELLO || m->type == PROTO_DATA ||
+            m->type == PROTO_SUBMIT_END) {
+            send_error(c, m->tag, 0, PROTO_E_SEQUENCE, m->type == PROTO_HELLO ?
+                       "HELLO was already received" : "no upload in progress");
+            return;
+        }
+        on_request(c, m);
+        return;
+    }
+}
+
+/* Takes every whole frame out of the receive buffer. */
+static void conn_input(conn *c)
+{
+    size_t pos = 0;
+    while (!c->closing && c->rlen - pos >= PROTO_HEADER_SIZE) {
+        proto_header h;
+        proto_err err;
+        if (proto_header_parse(c->rbuf + pos, &h, &err) < 0) {
+            err.fatal = 1;      /* no way to find the next frame */
+            send_err(c, 0, 0, &err);
+            break;
+        }
+        if (!proto_type_from_client(h.type)) {
+            send_error(c, h.tag, 0, PROTO_E_SEQUENCE, "that message type only "
+                       "travels from server to client");
+            c->closing = 1;
+            break;
+        }
+        size_t need = PROTO_HEADER_SIZE + h.len;
+        if (c->rlen - pos < need) {
+            if (need > c->rcap) {
+                /* the length was checked against the type's limit above */
+                memmove(c->rbuf, c->rbuf + pos, c->rlen - pos);
+                c->rlen -= pos;
+                pos = 0;
+                uint8_t *nb = realloc(c->rbuf, need);
+                if (!nb) {
+                    send_error(c, h.tag, 0, PROTO_E_INTERNAL, "out of memory");
+                    c->closing = 1;
+                    break;
+                }
+                c->rbuf = nb;
+                c->rcap = need;
+            }
+            break;
+        }
+        proto_msg m;
+        if (proto_decode(&h, c->rbuf + pos + PROTO_HEADER_SIZE, &m, &err) < 0) {
+            send_err(c, h.tag, 0, &err);
+            if (c->state == C_UPLOAD)
+                upload_reset(c);
+        } else {
+            c->last_rx_ms = jobs_now_ms();
+            on_frame(c, &m);
+        }
+        pos += need;
+    }
+    if (pos) {
+        memmove(c->rbuf, c->rbuf + pos, c->rlen - pos);
+        c->rlen -= pos;
+    }
+}
+
+static void conn_readable(conn *c)
+{
+    for (int rounds = 0; rounds < 16 && !c->closing; rounds++) {
+        if (c->rcap - c->rlen < 4096) {
+            size_t ncap = c->rcap < 64 * 1024 ? 64 * 1024 : c->rcap;
+            if (ncap - c->rlen < 4096)
+                ncap = c->rlen + 4096;
+            uint8_t *nb = realloc(c->rbuf, ncap);
+            if (!nb) {
+                conn_close(c, "out of memory");
+                return;
+            }
+            c->rbuf = nb;
+            c->rcap = ncap;
+        }
+        ssize_t r = recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
+        if (r == 0) {
+            conn_close(c, "closed by the peer");
+            return;
+        }
+        if (r < 0) {
+            if (errno == EINTR)
+                continue;
+            if (errno == EAGAIN || errno == EWOULDBLOCK)
+                break;
+            conn_close(c, "read failed");
+            return;
+        }
+        c->rlen += (size_t)r;
+        conn_input(c);
+    }
+    conn_pump(c, jobs_now_ms());
+}
+
+/* --- connections ------------------------------------------------------ */
+
+static conn *conn_by_id(uint64_t id)
+{
+    for (conn *c = S.conns; c; c = c->next)
+        if (c->id == id)
+            return c;
+    return NULL;
+}
+
+static void conn_close(conn *c, const char *why)
+{
+    conn **p = &S.conns;
+    while (*p && *p != c)
+        p = &(*p)->next;
+    if (!*p)
+        return;
+    *p = c->next;
+    log_debug("%s: connection closed: %s", c->peer, why);
+    epoll_ctl(S.ep, EPOLL_CTL_DEL, c->fd, NULL);
+    close(c->fd);
+    while (c->nstreams)
+        stream_close(c, 0);
+    upload_reset(c);
+    proto_buf_free(&c->out);
+    free(c->rbuf);
+    free(c);
+    S.nconns--;
+}
+
+static void accept_on(int lfd, int is_unix)
+{
+    for (;;) {
+        struct sockaddr_storage ss;
+        socklen_t sl = sizeof ss;
+        int fd = accept4(lfd, (struct sockaddr *)&ss, &sl, SOCK_NONBLOCK | SOCK_CLOEXEC);
+        if (fd < 0) {
+            if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR)
+                log_warn("accept");
+            return;
+        }
+        if (S.stopping || S.nconns >= S.cfg.max_connections) {
+            /* a short, best-effort refusal, then close */
+            proto_buf b;
+            proto_buf_init(&b, 0);
+            proto_msg m = {.type = PROTO_ERROR};
+            m.u.error.code = S.stopping ? PROTO_E_SHUTDOWN : PROTO_E_BUSY;
+            m.u.error.fatal = 1;
+            m.u.error.message = proto_str_from(S.stopping ? "the server is stopping" :
+                                               "too many connections; try again later");
+            proto_err e;
+            if (proto_encode(&b, &m, &e) == 0) {
+                ssize_t w = send(fd, proto_buf_pending(&b), proto_buf_size(&b),
+                                 MSG_NOSIGNAL | MSG_DONTWAIT);
+                (void)w;
+            }
+            proto_buf_free(&b);
+            close(fd);
+            continue;
+        }
+        conn *c = calloc(1, sizeof *c);
+        if (!c) {
+            close(fd);
+            continue;
+        }
+        c->id = ++S.next_conn_id;
+        c->fd = fd;
+        c->upload_fd = -1;
+        c->state = C_HANDSHAKE;
+        c->created_ms = c->last_rx_ms = jobs_now_ms();
+        proto_buf_init(&c->out, PROTO_MAX_OUTPUT_BYTES);
+        if (is_unix) {
+            struct ucred cr;
+            socklen_t cl = sizeof cr;
+            if (getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cr, &cl) == 0) {
+                snprintf(c->owner, sizeof c->owner, "uid:%u", (unsigned)cr.uid);
+                snprintf(c->peer, sizeof c->peer, "unix(uid %u, pid %d)",
+                         (unsigned)cr.uid, (int)cr.pid);
+            } else {
+                snprintf(c->owner, sizeof c->owner, "unix");
+                snprintf(c->peer, sizeof c->peer, "unix");
+            }
+        } else {
+            char host[INET6_ADDRSTRLEN] = "?", port[8] = "?";
+            getnameinfo((struct sockaddr *)&ss, sl, host, sizeof host, port,
+                        sizeof port, NI_NUMERICHOST | NI_NUMERICSERV);
+            snprintf(c->owner, sizeof c->owner, "tcp:%s", host);
+            snprintf(c->peer, sizeof c->peer, "%s:%s", host, port);
+            int one = 1;
+            setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+        }
+        struct epoll_event ev = {.events = EPOLLIN, .data.ptr = c};
+        if (epoll_ctl(S.ep, EPOLL_CTL_ADD, fd, &ev) < 0) {
+            log_warn("epoll_ctl");
+            close(fd);
+            proto_buf_free(&c->out);
+            free(c);
+            continue;
+        }
+        c->next = S.conns;
+        S.conns = c;
+        S.nconns++;
+        log_debug("%s: connected", c->peer);
+    }
+}
+
+/* --- events from the workers ------------------------------------------- */
+
+static void on_jobs_events(void)
+{
+    uint64_t v;
+    ssize_t r = read(S.wake_fd, &v, sizeof v);
+    (void)r;
+    int64_t now = jobs_now_ms();
+    jobs_event *e = jobs_events_take();
+    while (e) {
+        jobs_event *next = e->next;
+        if (e->kind == JOBS_EV_CHANGED) {
+            for (conn *c = S.conns, *cn; c; c = cn) {
+                cn = c->next;
+                for (int k = 0; k < c->nstreams; k++)
+                    if (c->streams[k].job_id == e->job_id) {
+                        conn_pump(c, now);
+                        break;
+                    }
+            }
+        } else {
+            conn *c = conn_by_id(e->conn_id);
+            if (c) {
+                c->awaiting--;
+                if (e->kind == JOBS_EV_REJECTED) {
+                    send_err(c, e->tag, 0, &e->err);
+                } else {
+                    jobs_snapshot snap;
+                    proto_msg m = {.type = PROTO_ACCEPTED, .tag = e->tag};
+                    m.u.accepted.job_id = e->job_id;
+                    m.u.accepted.flags = e->existing ? PROTO_ACCEPTED_EXISTING : 0;
+                    if (jobs_snapshot_get(e->job_id, &snap) == 0)
+                        m.u.accepted.queue_pos = snap.info.queue_pos;
+                    send_msg(c, &m);
+                    if (c->upload_flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
+                        stream_open(c, e->tag, e->job_id, c->upload_flags, NULL);
+                }
+                conn_pump(c, now);
+            }
+        }
+        free(e);
+        e = next;
+    }
+}
+
+/* --- timers ------------------------------------------------------------- */
+
+static void on_tick(int64_t now)
+{
+    for (conn *c = S.conns, *cn; c; c = cn) {
+        cn = c->next;
+        if (c->state == C_HANDSHAKE &&
+            now - c->created_ms > (int64_t)S.cfg.handshake_timeout * 1000) {
+            send_error(c, 0, 0, PROTO_E_TIMEOUT, "no HELLO in time");
+            flush_out(c);
+            conn_close(c, "handshake timeout");
+            continue;
+        }
+        if (c->stall_ms && now - c->stall_ms > PROTO_WRITE_STALL_TIMEOUT_S * 1000) {
+            conn_close(c, "the peer stopped reading");
+            continue;
+        }
+        if (c->nstreams == 0 && !c->awaiting && c->state != C_UPLOAD &&
+            now - c->last_rx_ms > (int64_t)S.cfg.idle_timeout * 1000) {
+            send_error(c, 0, 0, PROTO_E_TIMEOUT, "idle for too long");
+            flush_out(c);
+            conn_close(c, "idle timeout");
+            continue;
+        }
+        if (c->nstreams)
+            conn_pump(c, now);
+        else if (c->closing && proto_buf_size(&c->out) == 0)
+            conn_close(c, "closed after an error");
+    }
+}
+
+/* --- listeners ------------------------------------------------------- */
+
+/* Binds and listens on HOST:PORT (port 0: any free one). The address
+ * actually bound is written to bound[boundlen]. */
+static int listen_tcp(const char *spec, char *bound, size_t boundlen,
+                      char *err, size_t errlen)
+{
+    char host[256];
+    const char *colon = strrchr(spec, ':');
+    if (!colon || colon == spec || !colon[1]) {
+        snprintf(err, errlen, "listen: expected HOST:PORT, got '%s'", spec);
+        return -1;
+    }
+    snprintf(host, sizeof host, "%.*s", (int)(colon - spec), spec);
+    if (host[0] == '[' && host[strlen(host) - 1] == ']') {
+        memmove(host, host + 1, strlen(host));
+        host[strlen(host) - 1] = '\0';
+    }
+    struct addrinfo hints = {.ai_family = AF_UNSPEC, .ai_socktype = SOCK_STREAM,
+                             .ai_flags = AI_PASSIVE | AI_NUMERICSERV};
+    struct addrinfo *ai;
+    int rc = getaddrinfo(host, colon + 1, &hints, &ai);
+    if (rc != 0) {
+        snprintf(err, errlen, "listen %s: %s", spec, gai_strerror(rc));
+        return -1;
+    }
+    int fd = socket(ai->ai_family, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
+    int one = 1;
+    if (fd < 0 || setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one) < 0 ||
+        bind(fd, ai->ai_addr, ai->ai_addrlen) < 0 || listen(fd, 128) < 0) {
+        snprintf(err, errlen, "listen %s: %s", spec, strerror(errno));
+        if (fd >= 0)
+            close(fd);
+        freeaddrinfo(ai);
+        return -1;
+    }
+    freeaddrinfo(ai);
+    struct sockaddr_storage ss;
+    socklen_t sl = sizeof ss;
+    char h[INET6_ADDRSTRLEN] = "?", p[8] = "?";
+    if (getsockname(fd, (struct sockaddr *)&ss, &sl) == 0)
+        getnameinfo((struct sockaddr *)&ss, sl, h, sizeof h, p, sizeof p,
+                    NI_NUMERICHOST | NI_NUMERICSERV);
+    snprintf(bound, boundlen, ss.ss_family == AF_INET6 ? "[%s]:%s" : "%s:%s", h, p);
+    return fd;
+}
+
+static int listen_unix(const char *path, char *err, size_t errlen)
+{
+    struct sockaddr_un sa = {.sun_family = AF_UNIX};
+    if (strlen(path) >= sizeof sa.sun_path) {
+        snprintf(err, errlen, "socket %s: path too long", path);
+        return -1;
+    }
+    memcpy(sa.sun_path, path, strlen(path) + 1);
+    int fd = socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
+    if (fd < 0) {
+        snprintf(err, errlen, "socket %s: %s", path, strerror(errno));
+        return -1;
+    }
+    /* a stale socket from a killed daemon: remove it unless someone answers */
+    struct stat st;
+    if (lstat(path, &st) == 0 && S_ISSOCK(st.st_mode)) {
+        int probe = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+        if (probe >= 0 && connect(probe, (struct sockaddr *)&sa, sizeof sa) == 0) {
+            close(probe);
+            close(fd);
+            snprintf(err, errlen, "socket %s: another daemon is listening there", path);
+            return -1;
+        }
+        if (probe >= 0)
+            close(probe);
+        unlink(path);
+    }
+    mode_t old = umask(0);     /* any local user may submit */
+    int rc = bind(fd, (struct sockaddr *)&sa, sizeof sa);
+    umask(old);
+    if (rc < 0 || listen(fd, 128) < 0) {
+        snprintf(err, errlen, "socket %s: %s", path, strerror(errno));
+        close(fd);
+        return -1;
+    }
+    return fd;
+}
+
+static int ep_add(int fd, void *tag)
+{
+    struct epoll_event ev = {.events = EPOLLIN, .data.ptr = tag};
+    return epoll_ctl(S.ep, EPOLL_CTL_ADD, fd, &ev);
+}
+
+/* epoll tags for the non-connection fds */
+static char TAG_TCP, TAG_UNIX, TAG_WAKE, TAG_SIG;
+
+static jobs_config jobs_cfg_of(const config *c)
+{
+    jobs_config jc;
+    jc.workers = c->threads > 0 ? c->threads : (int)sysconf(_SC_NPROCESSORS_ONLN);
+    if (jc.workers < 1)
+        jc.workers = 1;
+    jc.max_jobs = c->max_jobs;
+    jc.max_jobs_per_owner = c->max_jobs_per_owner;
+    jc.retention_s = c->retention;
+    return jc;
+}
+
+static void do_reload(void)
+{
+    char err[512];
+    config n;
+    if (!S.reload) {
+        log_info("reload: nothing to re-read");
+        return;
+    }
+    if (S.reload(&n, err, sizeof err) < 0) {
+        log_warnx("reload failed, keeping the running configuration: %s", err);
+        return;
+    }
+    if (strcmp(n.listen, S.cfg.listen) || strcmp(n.socket_path, S.cfg.socket_path) ||
+        strcmp(n.spool, S.cfg.spool) || n.threads != S.cfg.threads)
+        log_warnx("reload: listen, socket, spool and threads change only at a "
+                  "restart; keeping the running ones");
+    snprintf(n.listen, sizeof n.listen, "%s", S.cfg.listen);
+    snprintf(n.socket_path, sizeof n.socket_path, "%s", S.cfg.socket_path);
+    snprintf(n.spool, sizeof n.spool, "%s", S.cfg.spool);
+    n.threads = S.cfg.threads;
+    S.cfg = n;
+    log_set_level((enum log_level)n.log_level);
+    jobs_config jc = jobs_cfg_of(&n);
+    jobs_reconfigure(&jc);
+    log_info("configuration reloaded");
+}
+
+int server_run(const config *cfg, server_reload_fn reload)
+{
+    char err[1024];
+    int status = EX_OK;
+
+    memset(&S, 0, sizeof S);
+    S.cfg = *cfg;
+    S.reload = reload;
+    S.tcp_fd = S.unix_fd = S.wake_fd = S.sig_fd = S.ep = -1;
+
+    S.tilebuf = malloc(PROTO_MAX_TILE_BYTES);
+    if (!S.tilebuf)
+        fatalx(EX_OSERR, "out of memory");
+    S.sp = spool_open(cfg->spool, err, sizeof err);
+    if (!S.sp)
+        fatalx(EX_CANTCREAT, "spool: %s", err);
+    char bound[300] = "";
+    if (cfg->listen[0] &&
+        (S.tcp_fd = listen_tcp(cfg->listen, bound, sizeof bound, err, sizeof err)) < 0)
+        fatalx(EX_UNAVAILABLE, "%s", err);
+    if (cfg->socket_path[0] &&
+        (S.unix_fd = listen_unix(cfg->socket_path, err, sizeof err)) < 0)
+        fatalx(EX_UNAVAILABLE, "%s", err);
+    if (S.tcp_fd < 0 && S.unix_fd < 0)
+        fatalx(EX_USAGE, "nothing to listen on: set listen or socket");
+
+    sigset_t mask;
+    sigemptyset(&mask);
+    sigaddset(&mask, SIGTERM);
+    sigaddset(&mask, SIGINT);
+    sigaddset(&mask, SIGHUP);
+    sigprocmask(SIG_BLOCK, &mask, NULL);    /* before any thread starts */
+    signal(SIGPIPE, SIG_IGN);
+    S.sig_fd = signalfd(-1, &mask, SFD_NONBLOCK | SFD_CLOEXEC);
+    S.wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+    S.ep = epoll_create1(EPOLL_CLOEXEC);
+    if (S.sig_fd < 0 || S.wake_fd < 0 || S.ep < 0)
+        fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
+
+    jobs_config jc = jobs_cfg_of(cfg);
+    if (jobs_start(S.sp, &jc, S.wake_fd, err, sizeof err) < 0)
+        fatalx(EX_SOFTWARE, "%s", err);
+
+    if ((S.tcp_fd >= 0 && ep_add(S.tcp_fd, &TAG_TCP) < 0) ||
+        (S.unix_fd >= 0 && ep_add(S.unix_fd, &TAG_UNIX) < 0) ||
+        ep_add(S.wake_fd, &TAG_WAKE) < 0 || ep_add(S.sig_fd, &TAG_SIG) < 0)
+        fatalx(EX_OSERR, "epoll: %s", strerror(errno));
+
+    log_info("tesserad ready: %s%s%s%s, spool %s, %d workers",
+             bound[0] ? "tcp " : "", bound,
+             cfg->socket_path[0] ? (bound[0] ? ", unix " : "unix ") : "",
+             cfg->socket_path, cfg->spool, jc.workers);
+    /* the one line scripts and tests wait for: where to connect */
+    fprintf(stdout, "tesserad: listening%s%s%s%s\n", bound[0] ? " on " : "", bound,
+            cfg->socket_path[0] ? " and " : "", cfg->socket_path);
+    fflush(stdout);
+
+    int64_t last_tick = jobs_now_ms(), last_expire = 0;
+    while (!S.stopping) {
+        struct epoll_event evs[64];
+        int n = epoll_wait(S.ep, evs, 64, TICK_MS);
+        if (n < 0 && errno != EINTR) {
+            log_warn("epoll_wait");
+            status = EX_OSERR;
+            break;
+        }
+        for (int i = 0; i < n; i++) {
+            void *tag = evs[i].data.ptr;
+            if (tag == &TAG_TCP) {
+                accept_on(S.tcp_fd, 0);
+            } else if (tag == &TAG_UNIX) {
+                accept_on(S.unix_fd, 1);
+            } else if (tag == &TAG_WAKE) {
+                on_jobs_events();
+            } else if (tag == &TAG_SIG) {
+                struct signalfd_siginfo si;
+                while (read(S.sig_fd, &si, sizeof si) == (ssize_t)sizeof si) {
+                    if (si.ssi_signo == SIGHUP) {
+                        do_reload();
+                    } else {
+                        log_info("signal %u: shutting down", si.ssi_signo);
+                        S.stopping = 1;
+                    }
+                }
+            } else {
+                conn *c = tag;
+                /* c may have been closed by an earlier event of this batch */
+                int live = 0;
+                for (conn *x = S.conns; x; x = x->next)
+                    if (x == c) {
+                        live = 1;
+                        break;
+                    }
+                if (!live)
+                    continue;
+                if (evs[i].events & (EPOLLIN | EPOLLHUP | EPOLLERR))
+                    conn_readable(c);
+                else if (evs[i].events & EPOLLOUT)
+                    conn_pump(c, jobs_now_ms());
+            }
+        }
+        int64_t now = jobs_now_ms();
+        if (now - last_tick >= TICK_MS) {
+            on_tick(now);
+            last_tick = now;
+        }
+        if (now - last_expire >= 10000) {
+            jobs_expire(now);
+            last_expire = now;
+        }
+    }
+
+    /* stop: tell clients, stop the workers (the tiles they finish are kept) */
+    for (conn *c = S.conns, *cn; c; c = cn) {
+        cn = c->next;
+        send_error(c, 0, 0, PROTO_E_SHUTDOWN, "the server is stopping");
+        flush_out(c);
+        conn_close(c, "shutdown");
+    }
+    jobs_stop();
+    if (S.unix_fd >= 0) {
+        close(S.unix_fd);
+        unlink(cfg->socket_path);
+    }
+    if (S.tcp_fd >= 0)
+        close(S.tcp_fd);
+    close(S.ep);
+    close(S.wake_fd);
+    close(S.sig_fd);
+    spool_close(S.sp);
+    free(S.tilebuf);
+    log_info("tesserad stopped");
+    return status;
+}

@@ -1,0 +1,120 @@
+/*
+ * spool.h -- durable storage of jobs and their finished tiles.
+ *
+ * Layout under the spool folder:
+ *   next-id              the next job id (text), replaced atomically
+ *   tmp/                 uploads in progress (emptied at start)
+ *   jobs/<id>/meta.json  the job's settings and state, replaced atomically
+ *   jobs/<id>/upload     the scene JSON followed by its attachments
+ *   jobs/<id>/tiles      append-only log of encoded tiles (with CRCs)
+ *
+ * A job exists once its folder has been renamed into jobs/ (after fsync of
+ * everything in it): that is the moment "accepted" may be sent. A tile
+ * exists once its whole record is in the log; a torn record at the end
+ * (the daemon was killed while appending) is cut off when the log is
+ * reopened, and that tile is rendered again.
+ */
+#ifndef TESSERA_SPOOL_H
+#define TESSERA_SPOOL_H
+
+#include <pthread.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "proto/proto.h"
+#include "render/exrio.h"
+
+/* What a job is, as kept on disk. */
+typedef struct spool_meta {
+    uint64_t id;
+    uint8_t state;                  /* enum proto_state */
+    int32_t priority;
+    char label[PROTO_MAX_LABEL + 1];
+    char scene_name[PROTO_MAX_NAME + 1];
+    char owner[64];                 /* "uid:1000" or "tcp:127.0.0.1" */
+    uint64_t client_token;
+    int64_t submitted_ms, started_ms, finished_ms;
+    uint64_t elapsed_ms;            /* rendering time, summed over runs */
+    uint64_t rays;                  /* summed over the tiles in the log */
+    exrio_info info;                /* the output image */
+    int32_t ov_width, ov_height, ov_spp, ov_depth;  /* as submitted */
+    uint32_t spp, depth;            /* effective, after overrides */
+    char message[PROTO_MAX_MESSAGE];/* why it failed or was cancelled */
+    uint32_t scene_size;            /* JSON bytes at the start of upload */
+    uint32_t nattach;
+    char attach_name[PROTO_MAX_ATTACHMENTS][PROTO_MAX_NAME + 1];
+    uint64_t attach_size[PROTO_MAX_ATTACHMENTS];
+} spool_meta;
+
+typedef struct spool spool;
+
+/* Opens (creating as needed) the spool folder and empties tmp/. Returns
+ * NULL with err set when the folder cannot be used. */
+spool *spool_open(const char *dir, char *err, size_t errlen);
+void spool_close(spool *sp);
+const char *spool_dir(const spool *sp);
+
+/* A fresh job id (persisted before it is returned, so ids never repeat
+ * across restarts). Returns 0 on failure (ids start at 1). */
+uint64_t spool_next_id(spool *sp, char *err, size_t errlen);
+
+/* A new upload file under tmp/: returns an fd open for writing and stores
+ * its path in path[len]. -1 on failure. */
+int spool_upload_create(spool *sp, char *path, size_t len, char *err,
+                        size_t errlen);
+
+/*
+ * Makes the job durable: moves the upload file (scene + attachments, all
+ * written) into a new job folder with meta.json, fsyncs it all, and renames
+ * the folder into jobs/. Returns 0; on failure -1 with err set, and the
+ * upload file is left for the caller to remove.
+ */
+int spool_commit_job(spool *sp, const spool_meta *m, const char *upload_path,
+                     char *err, size_t errlen);
+
+/* Rewrites meta.json atomically (temporary file, fsync, rename). */
+int spool_write_meta(spool *sp, const spool_meta *m, char *err, size_t errlen);
+
+/* Reads meta.json of every job folder, calling fn for each; a folder whose
+ * metadata cannot be read is logged and skipped (left in place). */
+int spool_scan(spool *sp, void (*fn)(void *ctx, const spool_meta *m),
+               void *ctx, char *err, size_t errlen);
+
+/* Path of a job's upload file (for loading its scene). */
+void spool_upload_path(const spool *sp, uint64_t id, char *path, size_t len);
+
+/* Removes a job's folder and everything in it. */
+int spool_remove_job(spool *sp, uint64_t id);
+
+/*
+ * A job's tile log. Appends come from worker threads (serialised inside);
+ * reads from anyone (pread: no shared file offset).
+ */
+typedef struct spool_tiles spool_tiles;
+
+/* Opens (creating) the log of job id for ntiles tiles, replays it, cuts a
+ * torn tail, and fills *rays with the rays of the tiles it holds. */
+spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
+                              uint64_t *rays, char *err, size_t errlen);
+void spool_tiles_close(spool_tiles *t);
+
+/* Tiles present, and whether tile i is. */
+uint32_t spool_tiles_count(spool_tiles *t);
+int spool_tiles_has(spool_tiles *t, uint32_t i);
+
+/* Appends tile i's chunk (len bytes) with the rays it took. A tile already
+ * present is left as it is (returns 0). -1 on an I/O error. */
+int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,
+                       const uint8_t *chunk, uint32_t len, char *err,
+                       size_t errlen);
+
+/* Length of tile i's chunk, 0 if absent. */
+uint32_t spool_tiles_len(spool_tiles *t, uint32_t i);
+
+/* Reads tile i's chunk into buf (cap bytes). Returns its length, or -1. */
+int64_t spool_tiles_read(spool_tiles *t, uint32_t i, uint8_t *buf, size_t cap);
+
+/* Flushes the log to stable storage (at the end of a job). */
+int spool_tiles_sync(spool_tiles *t);
+
+#endif

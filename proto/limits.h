@@ -1,0 +1,133 @@
+/*
+ * limits.h -- every bound the Tessera wire protocol puts on a peer.
+ *
+ * Both ends are untrusted by the other: the daemon checks what clients
+ * send, the client checks what the daemon sends. Each bound here is checked
+ * by the codec (proto.c) or by the connection code before anything of the
+ * announced size is allocated. Renderer bounds (resolution, samples, mesh
+ * size) live in render/limits.h and are reused, not repeated.
+ *
+ * Changing a value that appears on the wire (frame, string, list sizes) is a
+ * protocol change: PROTOCOL.md's limits table must follow.
+ */
+#ifndef PROTO_LIMITS_H
+#define PROTO_LIMITS_H
+
+#include <stdint.h>
+
+#include "render/limits.h"
+
+/* --- frames -------------------------------------------------------- */
+
+/* One raw tile at the largest size: 1024 x 1024 pixels, 4 float channels.
+ * OpenEXR stores a chunk uncompressed when compressing would not shrink it,
+ * so no compressed chunk is larger. */
+#define PROTO_MAX_TILE_BYTES    ((uint32_t)RT_MAX_TILE * RT_MAX_TILE * 4u * 4u)
+
+/* Largest frame payload either side may send: one raw tile plus its fields
+ * and slack; every other message is far smaller. */
+#define PROTO_MAX_FRAME         (PROTO_MAX_TILE_BYTES + 64u * 1024u)
+
+/* Bytes of upload carried by one DATA frame: client frames stay near 1 MiB,
+ * so 256 connections hold at most ~256 MiB of receive buffers. */
+#define PROTO_MAX_DATA_CHUNK    (1024u * 1024u)
+
+/* HELLO, HELLO_OK and ERROR payloads: frozen across versions so any two
+ * versions can refuse each other cleanly; small so an unauthenticated peer
+ * cannot make the daemon allocate much. */
+#define PROTO_MAX_HANDSHAKE     4096u
+
+/* --- strings ------------------------------------------------------- */
+
+/* A job label: a line in `tessera list`, not a document. */
+#define PROTO_MAX_LABEL         256u
+
+/* Scene and attachment names: file names, as the renderer allows. */
+#define PROTO_MAX_NAME          RT_MAX_NAME
+
+/* Error and failure messages: the scene parser's message (rt_error, 512
+ * bytes) plus a prefix fits with room to spare. */
+#define PROTO_MAX_MESSAGE       1024u
+
+/* Client and server software strings ("tessera 0.1.0 (embree 3.13.5)"). */
+#define PROTO_MAX_SOFTWARE      128u
+
+/* Credentials in HELLO: room for a bearer token or a signed ticket once
+ * authentication exists; today only empty credentials are accepted. */
+#define PROTO_MAX_CREDENTIALS   1024u
+
+/* --- submissions --------------------------------------------------- */
+
+/* Scene JSON text: the renderer's own bound. */
+#define PROTO_MAX_SCENE_BYTES   RT_MAX_SCENE_BYTES
+
+/* Attachments per job: a scene names a handful of mesh files; 64 bounds the
+ * manifest (and SUBMIT) to ~17 KiB. */
+#define PROTO_MAX_ATTACHMENTS   64u
+
+/* One attachment: the renderer's binary mesh bound (1 GiB). */
+#define PROTO_MAX_ATTACHMENT_BYTES  RT_MAX_MESH_BYTES
+
+/* All attachments of one job: the scene-wide triangle bound (16M) fits in
+ * one maximal mesh, so two of them leave generous slack. */
+#define PROTO_MAX_UPLOAD_BYTES  (2ull * RT_MAX_MESH_BYTES)
+
+/* Priorities: higher runs first; a small symmetric range is all a queue of
+ * a few hundred jobs needs. */
+#define PROTO_MIN_PRIORITY      (-100)
+#define PROTO_MAX_PRIORITY      100
+
+/* Tile side used when SUBMIT leaves it 0: a good balance of scheduling
+ * granularity and per-chunk overhead at typical resolutions. */
+#define PROTO_DEFAULT_TILE      64u
+
+/* --- tiles and lists ----------------------------------------------- */
+
+/* Tiles in one image at the smallest tile size and largest resolution:
+ * (16384 / 8)^2 = 4M, so the ATTACH bitmap is at most 512 KiB. */
+#define PROTO_MAX_TILES_ACROSS  ((RT_MAX_RESOLUTION + RT_MIN_TILE - 1) / RT_MIN_TILE)
+#define PROTO_MAX_TILES         ((uint32_t)PROTO_MAX_TILES_ACROSS * PROTO_MAX_TILES_ACROSS)
+#define PROTO_MAX_BITMAP_BYTES  ((PROTO_MAX_TILES + 7u) / 8u)
+
+/* Jobs in one LIST_REPLY: 4096 records of at most ~1.6 KiB fit one frame;
+ * a daemon keeping more reports the total and the first 4096. */
+#define PROTO_MAX_LIST_JOBS     4096u
+
+/* --- daemon resources ---------------------------------------------- */
+
+/* Open connections: each may hold a 1 MiB receive buffer and an output
+ * buffer; 256 keeps the worst case well under a GiB. */
+#define PROTO_MAX_CONNECTIONS   256
+
+/* Pending output per connection: above this the daemon stops queueing
+ * tiles for it (they wait in the spool), so a slow reader costs memory for
+ * four maximal tiles at most. */
+#define PROTO_MAX_OUTPUT_BYTES  (64u * 1024u * 1024u)
+
+/* Jobs streamed at once on one connection (SUBMIT with streaming, ATTACH):
+ * a client watches a few jobs, not the whole queue. */
+#define PROTO_MAX_STREAMS       8
+
+/* Jobs queued or running per owner (Unix uid, or the TCP peer address until
+ * authentication exists): one user cannot starve the others. */
+#define PROTO_MAX_JOBS_PER_OWNER 64
+
+/* Seconds from accept to a complete HELLO: a port scanner or a stuck peer
+ * must not hold a connection slot. */
+#define PROTO_HANDSHAKE_TIMEOUT_S   10
+
+/* Seconds without a received frame on a connection that streams nothing:
+ * then it is closed (clients PING to stay connected). */
+#define PROTO_IDLE_TIMEOUT_S    300
+
+/* Seconds the daemon waits while pending output cannot be written at all:
+ * a reader that stopped reading is dropped. */
+#define PROTO_WRITE_STALL_TIMEOUT_S 60
+
+/* PROGRESS pacing per stream: no more often than every 250 ms (a progress
+ * bar needs no more), and at least every 30 s while the stream is open so
+ * that a client can tell a busy queue from a dead daemon. */
+#define PROTO_PROGRESS_MIN_MS   250
+#define PROTO_PROGRESS_MAX_S    30
+
+#endif

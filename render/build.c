@@ -1,0 +1,194 @@
+/*
+ * build.c -- turns a scene description into an Embree scene.
+ *
+ * Owns the process-wide Embree device (created once, on first use) and the
+ * life cycle of struct rt_scene: rt_scene_load parses (scene.c), then
+ * attaches one Embree geometry per object, with geomID equal to the object's
+ * index, and commits the BVH. Meshes share their vertex and index arrays with
+ * Embree (no copy); analytic spheres are Embree sphere points.
+ *
+ * It does not shade (trace.c) and does not read files (the caller's resolve
+ * callback does).
+ */
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "rt.h"
+
+static RTCDevice device;
+static pthread_once_t device_once = PTHREAD_ONCE_INIT;
+
+/* The last Embree error of the process. Embree reports through a callback
+ * without a per-call context; builds are rare, so one slot with a lock is
+ * enough to turn a failure into a message. */
+static pthread_mutex_t embree_err_lock = PTHREAD_MUTEX_INITIALIZER;
+static char embree_err[256];
+
+static void embree_error(void *user, enum RTCError code, const char *str)
+{
+    pthread_mutex_lock(&embree_err_lock);
+    snprintf(embree_err, sizeof embree_err, "embree error %d: %s",
+             (int)code, str ? str : "(no message)");
+    pthread_mutex_unlock(&embree_err_lock);
+}
+
+static void device_init(void)
+{
+    device = rtcNewDevice(NULL);
+    if (device)
+        rtcSetDeviceErrorFunction(device, embree_error, NULL);
+}
+
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
+}
+
+static int fail_embree(rt_error *err, const char *what)
+{
+    pthread_mutex_lock(&embree_err_lock);
+    snprintf(err->msg, sizeof err->msg, "%s: %s", what,
+             embree_err[0] ? embree_err : "embree reported no reason");
+    pthread_mutex_unlock(&embree_err_lock);
+    return -1;
+}
+
+/* Attaches object i of d to scn. Returns 0, or -1 with err filled. */
+static int attach_object(RTCScene scn, const rt_desc *d, uint32_t i,
+                         rt_error *err)
+{
+    const rt_object *o = &d->objects[i];
+    RTCGeometry g;
+
+    if (o->kind == RT_OBJ_SPHERE) {
+        g = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_SPHERE_POINT);
+        if (!g)
+            return fail_embree(err, "creating a sphere");
+        float *p = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
+                                           RTC_FORMAT_FLOAT4,
+                                           4 * sizeof(float), 1);
+        if (!p) {
+            rtcReleaseGeometry(g);
+            return fail_embree(err, "allocating a sphere");
+        }
+        p[0] = o->center.x;
+        p[1] = o->center.y;
+        p[2] = o->center.z;
+        p[3] = o->radius;
+    } else {
+        if (o->mesh.ntris == 0)
+            return 0;       /* nothing to hit; the ID stays unused */
+        g = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
+        if (!g)
+            return fail_embree(err, "creating a mesh");
+        rtcSetSharedGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
+                                   RTC_FORMAT_FLOAT3, o->mesh.pos, 0,
+                                   3 * sizeof(float), o->mesh.nverts);
+        rtcSetSharedGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0,
+                                   RTC_FORMAT_UINT3, o->mesh.idx, 0,
+                                   3 * sizeof(uint32_t), o->mesh.ntris);
+    }
+    rtcCommitGeometry(g);
+    rtcAttachGeometryByID(scn, g, i);
+    rtcReleaseGeometry(g);      /* the scene holds its own reference */
+    if (rtcGetDeviceError(device) != RTC_ERROR_NONE)
+        return fail_embree(err, "attaching geometry");
+    return 0;
+}
+
+int rt_scene_load(const char *json, size_t len, const char *name,
+                  rt_resolve_fn resolve, void *resolve_ctx,
+                  const rt_overrides *ov, rt_scene **out,
+                  rt_load_times *times, rt_error *err)
+{
+    rt_scene *s = NULL;
+    double t0 = now(), t1;
+
+    *out = NULL;
+    err->msg[0] = '\0';
+    pthread_once(&device_once, device_init);
+    if (!device) {
+        snprintf(err->msg, sizeof err->msg,
+                 "cannot create the Embree device (unsupported CPU?)");
+        return -1;
+    }
+    s = calloc(1, sizeof *s);
+    if (!s) {
+        snprintf(err->msg, sizeof err->msg, "out of memory");
+        return -1;
+    }
+    if (scene_parse(json, len, name, resolve, resolve_ctx, ov, &s->d, err) < 0)
+        goto fail;
+    t1 = now();
+
+    s->scn = rtcNewScene(device);
+    if (!s->scn) {
+        fail_embree(err, "creating the scene");
+        goto fail;
+    }
+    /* Robust mode: rays passing exactly through shared edges and vertices
+     * never slip between two triangles (no pinholes in closed meshes). */
+    rtcSetSceneFlags(s->scn, RTC_SCENE_FLAG_ROBUST);
+    rtcSetSceneBuildQuality(s->scn, RTC_BUILD_QUALITY_MEDIUM);
+    for (uint32_t i = 0; i < s->d.nobjects; i++)
+        if (attach_object(s->scn, &s->d, i, err) < 0)
+            goto fail;
+    rtcCommitScene(s->scn);
+    if (rtcGetDeviceError(device) != RTC_ERROR_NONE) {
+        fail_embree(err, "building the BVH");
+        goto fail;
+    }
+    if (times) {
+        times->parse = t1 - t0;
+        times->build = now() - t1;
+    }
+    *out = s;
+    return 0;
+fail:
+    rt_scene_free(s);
+    return -1;
+}
+
+int rt_scene_check(const char *json, size_t len, const char *name,
+                   rt_resolve_fn resolve, void *resolve_ctx,
+                   const rt_overrides *ov, rt_frame *frame, rt_error *err)
+{
+    rt_desc d;
+    err->msg[0] = '\0';
+    memset(&d, 0, sizeof d);
+    if (scene_parse(json, len, name, resolve, resolve_ctx, ov, &d, err) < 0)
+        return -1;
+    frame->width = d.width;
+    frame->height = d.height;
+    frame->spp = d.spp;
+    frame->depth = d.depth;
+    frame->triangles = d.ntriangles;
+    scene_desc_free(&d);
+    return 0;
+}
+
+void rt_scene_free(rt_scene *s)
+{
+    if (!s)
+        return;
+    if (s->scn)
+        rtcReleaseScene(s->scn);
+    scene_desc_free(&s->d);
+    free(s);
+}
+
+int rt_scene_width(const rt_scene *s) { return s->d.width; }
+int rt_scene_height(const rt_scene *s) { return s->d.height; }
+int rt_scene_spp(const rt_scene *s) { return s->d.spp; }
+int rt_scene_depth(const rt_scene *s) { return s->d.depth; }
+uint64_t rt_scene_triangles(const rt_scene *s) { return s->d.ntriangles; }
+
+const char *rt_version(void)
+{
+    return "tessera 0.1.0 (embree " RTC_VERSION_STRING ")";
+}
