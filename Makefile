@@ -41,16 +41,18 @@ EXRIO_SRC  := render/exrio.c render/preview.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c
 PROTO_SRC  := proto/proto.c
+CLIENT_SRC := $(sort $(wildcard client/*.c))
 TOOLS_SRC  := tools/mkmesh.c
 
-UNIT_TESTS := test_shade test_scene test_exrio test_proto
+UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool
 
 RENDER_OBJ := $(RENDER_SRC:%.c=$(B)/%.o)
 EXRIO_OBJ  := $(EXRIO_SRC:%.c=$(B)/%.o)
 DAEMON_OBJ := $(DAEMON_SRC:%.c=$(B)/%.o)
 PROTO_OBJ  := $(PROTO_SRC:%.c=$(B)/%.o)
+CLIENT_OBJ := $(CLIENT_SRC:%.c=$(B)/%.o)
 
-BINS := $(B)/tesserad $(B)/mkmesh $(B)/tests/exrcheck \
+BINS := $(B)/tesserad $(B)/tessera $(B)/mkmesh $(B)/tests/exrcheck \
         $(UNIT_TESTS:%=$(B)/tests/%)
 
 all: $(BINS)
@@ -67,6 +69,9 @@ $(B)/libexrio.a: $(EXRIO_OBJ)
 $(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR)
 
+$(B)/tessera: $(CLIENT_OBJ) $(PROTO_OBJ) $(B)/libexrio.a
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)
+
 $(B)/mkmesh: $(B)/tools/mkmesh.o
 	$(CC) $(LDFLAGS) -o $@ $^ -lm
 
@@ -76,6 +81,11 @@ $(B)/tests/exrcheck: $(B)/tests/exrcheck.o $(B)/libexrio.a
 $(B)/tests/test_proto: $(B)/tests/unit/test_proto.o $(PROTO_OBJ)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) -o $@ $^
+
+$(B)/tests/test_spool: $(B)/tests/unit/test_spool.o $(B)/daemon/spool.o \
+                      $(B)/daemon/log.o $(PROTO_OBJ) $(B)/libexrio.a
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^ -ljansson $(LIBS_EXR)
 
 $(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
 	@mkdir -p $(dir $@)
@@ -89,9 +99,11 @@ demo: deps
 	$(MAKE) all
 	sh tools/demo.sh $(B)
 
+# every test against the normal build, then again under ASan + UBSan
 check: deps
 	$(MAKE) all
-	sh tests/run.sh $(B)
+	sh tests/run.sh build
+	$(MAKE) check-san
 
 check-san:
 	$(MAKE) SAN=1 all
@@ -104,6 +116,7 @@ bench: deps
 install: all
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(B)/tesserad $(DESTDIR)$(PREFIX)/bin/tesserad
+	install -m 755 $(B)/tessera $(DESTDIR)$(PREFIX)/bin/tessera
 
 clean:
 	rm -rf build build-san demo.exr demo.png

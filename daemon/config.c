@@ -15,10 +15,9 @@
 #include "daemon/config.h"
 #include "daemon/daemon.h"
 #include "daemon/log.h"
-#include "render/exrio.h"
 #include "render/limits.h"
 
-enum key_type { K_INT, K_STR, K_LOGLEVEL, K_COMPRESSION };
+enum key_type { K_INT, K_STR, K_LOGLEVEL };
 
 typedef struct key {
     const char *name;
@@ -57,8 +56,6 @@ static const key keys[] = {
      "SECONDS", "silence after which an idle connection is closed"},
     {"log_level", K_LOGLEVEL, OFF(log_level), 0, 0, 0, "info",
      "LEVEL", "error, warn, info or debug"},
-    {"compression", K_COMPRESSION, OFF(compression), 0, 0, 0, "rle",
-     "NAME", "default EXR compression (none rle zips zip piz pxr24 b44 b44a)"},
     {"tile", K_INT, OFF(tile), 0, RT_MIN_TILE, RT_MAX_TILE, "64",
      "N", "default tile side in pixels"},
 };
@@ -116,16 +113,6 @@ static int set_value(config *c, const key *k, const char *v, char *err,
             return -1;
         }
         *(int *)p = lv;
-        return 0;
-    }
-    case K_COMPRESSION: {
-        int cp = exrio_compression_parse(v);
-        if (cp < 0) {
-            snprintf(err, errlen, "%s: expected none, rle, zips, zip, piz, pxr24, "
-                     "b44 or b44a, got '%s'", k->name, v);
-            return -1;
-        }
-        *(int *)p = cp;
         return 0;
     }
     }
@@ -221,9 +208,6 @@ void config_dump(const config *c, FILE *f)
         case K_INT: fprintf(f, "%s = %d\n", k->name, *(const int *)p); break;
         case K_STR: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
         case K_LOGLEVEL: fprintf(f, "%s = %s\n", k->name, levels[*(const int *)p]); break;
-        case K_COMPRESSION:
-            fprintf(f, "%s = %s\n", k->name, exrio_compression_name(*(const int *)p));
-            break;
         }
     }
 }

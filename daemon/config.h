@@ -21,7 +21,6 @@ typedef struct config {
     int handshake_timeout;      /* seconds */
     int idle_timeout;           /* seconds */
     int log_level;              /* enum log_level */
-    int compression;            /* default EXR compression (EXRIO_COMP_*) */
     int tile;                   /* default tile side */
 } config;
 

@@ -498,6 +498,7 @@ static void *worker_main(void *arg)
             finish(j, PROTO_JOB_FAILED, err);
             save = 1;
         } else if (rc == 0 && keep) {
+            log_debug("job %" PRIu64 ": tile %u rendered (%zu bytes)", j->m.id, t, clen);
             j->m.rays += rays;
             j->run_tiles++;
             J.tiles_rendered++;
@@ -558,6 +559,7 @@ static void accept_event(jobs_submission *s, uint64_t id, int existing)
     e->kind = JOBS_EV_ACCEPTED;
     e->conn_id = s->conn_id;
     e->tag = s->tag;
+    e->stream_flags = s->stream_flags;
     e->job_id = id;
     e->existing = existing;
     pthread_mutex_lock(&J.lock);
@@ -571,35 +573,15 @@ static void intake_one(jobs_submission *s)
     spool_meta *m = &s->meta;
 
     /* limits and resubmissions first: no work for a refused job */
-    pthread_mutex_lock(&J.lock);
-    uint32_t all = 0, mine = 0;
-    uint64_t same = 0;
-    for (job *j = J.head; j; j = j->next) {
-        if (m->client_token && j->m.client_token == m->client_token &&
-            !strcmp(j->m.owner, m->owner))
-            same = j->m.id;
-        if (!active(j))
-            continue;
-        all++;
-        if (!strcmp(j->m.owner, m->owner))
-            mine++;
-    }
-    int max_all = J.cfg.max_jobs, max_mine = J.cfg.max_jobs_per_owner;
-    pthread_mutex_unlock(&J.lock);
+    uint64_t same = jobs_find_token(m->owner, m->client_token);
     if (same) {
         unlink(s->upload_path);
         accept_event(s, same, 1);
         return;
     }
-    if ((int)all >= max_all) {
-        snprintf(err, sizeof err, "the queue is full (%d jobs queued or running)", max_all);
-        reject(s, PROTO_E_BUSY, err);
-        return;
-    }
-    if ((int)mine >= max_mine) {
-        snprintf(err, sizeof err, "%s already has %d jobs queued or running, "
-                 "the limit", m->owner, max_mine);
-        reject(s, PROTO_E_BUSY, err);
+    proto_err perr;
+    if (jobs_may_queue(m->owner, &perr) < 0) {
+        reject(s, perr.code, perr.msg);
         return;
     }
 
@@ -702,6 +684,43 @@ void jobs_submit(jobs_submission *s)
     J.intake_len++;
     pthread_cond_signal(&J.intake_cv);
     pthread_mutex_unlock(&J.lock);
+}
+
+uint64_t jobs_find_token(const char *owner, uint64_t token)
+{
+    uint64_t id = 0;
+    if (!token)
+        return 0;
+    pthread_mutex_lock(&J.lock);
+    for (job *j = J.head; j; j = j->next)
+        if (j->m.client_token == token && !strcmp(j->m.owner, owner))
+            id = j->m.id;
+    pthread_mutex_unlock(&J.lock);
+    return id;
+}
+
+int jobs_may_queue(const char *owner, proto_err *err)
+{
+    uint32_t all = 0, mine = 0;
+    pthread_mutex_lock(&J.lock);
+    for (job *j = J.head; j; j = j->next)
+        if (active(j)) {
+            all++;
+            mine += !strcmp(j->m.owner, owner);
+        }
+    int max_all = J.cfg.max_jobs, max_mine = J.cfg.max_jobs_per_owner;
+    pthread_mutex_unlock(&J.lock);
+    if ((int)all >= max_all) {
+        proto_err_set(err, PROTO_E_BUSY, "the queue is full (%d jobs queued or "
+                      "running)", max_all);
+        return -1;
+    }
+    if ((int)mine >= max_mine) {
+        proto_err_set(err, PROTO_E_BUSY, "%s already has %d jobs queued or "
+                      "running, the limit", owner, max_mine);
+        return -1;
+    }
+    return 0;
 }
 
 /* --- start and stop -------------------------------------------------- */
@@ -901,22 +920,32 @@ uint32_t jobs_foreach(uint32_t mask, uint32_t max,
     return n;
 }
 
-int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
+/* The job id if it is still queued or running, with J.lock held (the
+ * caller unlocks); otherwise NULL with J.lock released, *state and err set. */
+static job *find_active(uint64_t id, uint8_t *state, proto_err *err)
 {
     pthread_mutex_lock(&J.lock);
     job *j = find(id);
     if (!j) {
         pthread_mutex_unlock(&J.lock);
         proto_err_set(err, PROTO_E_NO_SUCH_JOB, "no job %" PRIu64, id);
-        return -1;
+        return NULL;
     }
+    *state = j->m.state;
     if (!active(j)) {
-        *state = j->m.state;
         pthread_mutex_unlock(&J.lock);
         proto_err_set(err, PROTO_E_JOB_STATE, "job %" PRIu64 " is already %s",
                       id, proto_state_name(*state));
-        return -1;
+        return NULL;
     }
+    return j;
+}
+
+int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
+{
+    job *j = find_active(id, state, err);
+    if (!j)
+        return -1;
     finish(j, PROTO_JOB_CANCELLED, why);
     rt_scene *drop = NULL;
     if (j->ninflight == 0 && !j->loading) {
@@ -937,20 +966,9 @@ int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
 
 int jobs_set_priority(uint64_t id, int32_t prio, uint8_t *state, proto_err *err)
 {
-    pthread_mutex_lock(&J.lock);
-    job *j = find(id);
-    if (!j) {
-        pthread_mutex_unlock(&J.lock);
-        proto_err_set(err, PROTO_E_NO_SUCH_JOB, "no job %" PRIu64, id);
+    job *j = find_active(id, state, err);
+    if (!j)
         return -1;
-    }
-    if (!active(j)) {
-        *state = j->m.state;
-        pthread_mutex_unlock(&J.lock);
-        proto_err_set(err, PROTO_E_JOB_STATE, "job %" PRIu64 " is %s: its "
-                      "priority no longer matters", id, proto_state_name(*state));
-        return -1;
-    }
     j->m.priority = prio;
     *state = j->m.state;
     j->refs++;

@@ -33,6 +33,7 @@ typedef struct job job;
 typedef struct jobs_submission {
     uint64_t conn_id;           /* who asked, for the reply event */
     uint32_t tag;
+    uint32_t stream_flags;      /* SUBMIT.flags, returned in the event */
     spool_meta meta;
     char upload_path[PATH_MAX];
 } jobs_submission;
@@ -47,6 +48,7 @@ typedef struct jobs_event {
     enum jobs_event_kind kind;
     uint64_t conn_id;
     uint32_t tag;
+    uint32_t stream_flags;      /* ACCEPTED: the submission's */
     uint64_t job_id;
     int existing;               /* ACCEPTED: the client token matched */
     proto_err err;
@@ -73,6 +75,11 @@ void jobs_stop(void);
 
 /* Settings that a reload may change. */
 void jobs_reconfigure(const jobs_config *cfg);
+
+/* Before an upload: the job of owner with client token (0 if none), and
+ * whether the owner may queue another job (0) or not (-1, err set). */
+uint64_t jobs_find_token(const char *owner, uint64_t token);
+int jobs_may_queue(const char *owner, proto_err *err);
 
 /* Takes ownership of s (freed by the intake thread). */
 void jobs_submit(jobs_submission *s);

@@ -73,12 +73,14 @@ typedef struct conn {
     proto_buf out;
     int want_out;               /* EPOLLOUT is armed */
     int closing;                /* close once out is flushed */
+    int64_t drain_ms;           /* when the write side was shut after a
+                                 * fatal error; input is discarded */
     stream streams[PROTO_MAX_STREAMS];
     int nstreams;
     /* upload */
     int upload_fd;
     uint64_t upload_total, upload_got;
-    uint32_t upload_tag, upload_flags;
+    uint32_t upload_tag;        /* DATA and SUBMIT_END must carry it */
     jobs_submission *pending;
     int awaiting;               /* submissions handed to intake */
     int64_t created_ms, last_rx_ms, stall_ms;
@@ -135,12 +137,16 @@ static int flush_out(conn *c)
     return 0;
 }
 
+/* Queues m. A message that does not fit the output cap means the peer
+ * stopped reading long ago: the connection is closed (nothing more would
+ * get through). */
 static int send_msg(conn *c, proto_msg *m)
 {
     proto_err err;
     if (proto_encode(&c->out, m, &err) < 0) {
-        log_warnx("%s: cannot queue %s: %s", c->peer, proto_type_name(m->type),
-                  err.msg);
+        log_warnx("%s: cannot queue %s (%s); closing", c->peer,
+                  proto_type_name(m->type), err.msg);
+        c->closing = 1;
         return -1;
     }
     return 0;
@@ -167,6 +173,15 @@ static void send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
     proto_err e;
     proto_err_set(&e, code, "%s", msg);
     send_err(c, tag, job_id, &e);
+}
+
+/* An error that ends the connection whatever its code's default. */
+static void fatal_error(conn *c, uint32_t tag, uint16_t code, const char *msg)
+{
+    proto_err e;
+    proto_err_set(&e, code, "%s", msg);
+    e.fatal = 1;
+    send_err(c, tag, 0, &e);
 }
 
 /* --- streams --------------------------------------------------------- */
@@ -272,8 +287,13 @@ static int stream_pump(conn *c, int k, int64_t now)
             return 0;
         s->info_sent = 1;
     }
+    int drained = 1;    /* every finished tile is out (or queued) */
     if (s->flags & PROTO_STREAM_TILES) {
-        while (s->nsent < s->ntiles && proto_buf_size(&c->out) < OUT_LOW_WATER) {
+        while (s->nsent < s->ntiles) {
+            if (proto_buf_size(&c->out) >= OUT_LOW_WATER) {
+                drained = 0;    /* the rest when the output has room */
+                break;
+            }
             size_t bl = proto_bitmap_bytes(s->ntiles);
             while (s->scan < s->ntiles && proto_bitmap_get(s->sent, bl, s->scan))
                 s->scan++;
@@ -300,8 +320,10 @@ static int stream_pump(conn *c, int k, int64_t now)
             m.u.tile.ty = i / snap.image.tiles_x;
             m.u.tile.chunk.ptr = S.tilebuf;
             m.u.tile.chunk.len = (uint32_t)n;
-            if (send_msg(c, &m) < 0)
+            if (send_msg(c, &m) < 0) {
+                drained = 0;
                 break;
+            }
             proto_bitmap_set(s->sent, bl, i);
             s->nsent++;
         }
@@ -321,10 +343,16 @@ static int stream_pump(conn *c, int k, int64_t now)
             s->last_progress_state = snap.info.state;
         }
     }
-    /* the end comes after every tile the client lacks (for DONE) */
-    if (final && (snap.info.state != PROTO_JOB_DONE ||
-                  !(s->flags & PROTO_STREAM_TILES) || s->nsent == s->ntiles)) {
-        if (s->flags & PROTO_STREAM_PROGRESS) {
+    /* the end comes after every finished tile the client lacks: all of
+     * them for DONE (PROTOCOL.md 5.4) */
+    if (final && drained && (snap.info.state != PROTO_JOB_DONE ||
+                             !(s->flags & PROTO_STREAM_TILES) ||
+                             s->nsent == s->ntiles)) {
+        /* a last PROGRESS shows the final count, unless one just went out
+         * (END carries the totals anyway) */
+        if ((s->flags & PROTO_STREAM_PROGRESS) &&
+            now - s->last_progress_ms >= PROTO_PROGRESS_MIN_MS &&
+            snap.info.tiles_done != s->last_progress_done) {
             fill_progress(&m, s->tag, &snap);
             send_msg(c, &m);
         }
@@ -344,13 +372,23 @@ static int stream_pump(conn *c, int k, int64_t now)
     return 0;
 }
 
+/* Moves every stream of c forward and writes what the socket takes. A
+ * connection marked closing only flushes, and is closed once its output
+ * (the final ERROR) is out. c may be freed on return. */
 static void conn_pump(conn *c, int64_t now)
 {
-    for (int k = 0; k < c->nstreams;)
-        if (!stream_pump(c, k, now))
-            k++;
-    if (flush_out(c) < 0)
+    if (!c->closing)
+        for (int k = 0; k < c->nstreams;)
+            if (!stream_pump(c, k, now))
+                k++;
+    if (flush_out(c) < 0) {
         conn_close(c, "write failed");
+    } else if (c->closing && proto_buf_size(&c->out) == 0 && !c->drain_ms) {
+        /* half-close and keep reading a moment: closing with unread input
+         * would reset the connection and could destroy the ERROR in flight */
+        shutdown(c->fd, SHUT_WR);
+        c->drain_ms = now;
+    }
 }
 
 /* --- requests ------------------------------------------------------------ */
@@ -384,6 +422,25 @@ static void on_submit(conn *c, const proto_msg *m)
         total += sb->attachments[i].size;
     if (total > PROTO_MAX_SCENE_BYTES + PROTO_MAX_UPLOAD_BYTES) {
         send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
+        return;
+    }
+    uint64_t same = jobs_find_token(c->owner, sb->client_token);
+    if (same) {
+        /* the job exists already: no upload; stream it if asked */
+        proto_msg r = {.type = PROTO_ACCEPTED, .tag = m->tag};
+        jobs_snapshot snap;
+        r.u.accepted.job_id = same;
+        r.u.accepted.flags = PROTO_ACCEPTED_EXISTING;
+        if (jobs_snapshot_get(same, &snap) == 0)
+            r.u.accepted.queue_pos = snap.info.queue_pos;
+        send_msg(c, &r);
+        if (sb->flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
+            stream_open(c, m->tag, same, sb->flags, NULL);
+        return;
+    }
+    proto_err qerr;
+    if (jobs_may_queue(c->owner, &qerr) < 0) {
+        send_err(c, m->tag, 0, &qerr);
         return;
     }
     jobs_submission *js = calloc(1, sizeof *js);
@@ -425,6 +482,7 @@ static void on_submit(conn *c, const proto_msg *m)
     }
     js->conn_id = c->id;
     js->tag = m->tag;
+    js->stream_flags = sb->flags;
     c->upload_fd = spool_upload_create(S.sp, js->upload_path,
                                        sizeof js->upload_path, err, sizeof err);
     if (c->upload_fd < 0) {
@@ -434,11 +492,13 @@ static void on_submit(conn *c, const proto_msg *m)
         return;
     }
     c->pending = js;
+    c->upload_tag = m->tag;
     c->upload_total = total;
     c->upload_got = 0;
-    c->upload_tag = m->tag;
-    c->upload_flags = sb->flags;
     c->state = C_UPLOAD;
+    proto_msg r = {.type = PROTO_READY, .tag = m->tag};
+    r.u.ready.upload_bytes = total;
+    send_msg(c, &r);
 }
 
 static void on_data(conn *c, const proto_msg *m)
@@ -451,7 +511,7 @@ static void on_data(conn *c, const proto_msg *m)
                  d->offset, d->bytes.len, c->upload_got,
                  c->upload_total - c->upload_got);
         upload_reset(c);
-        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, msg);
+        fatal_error(c, m->tag, PROTO_E_BAD_REQUEST, msg);
         return;
     }
     const uint8_t *p = d->bytes.ptr;
@@ -463,8 +523,8 @@ static void on_data(conn *c, const proto_msg *m)
         if (w <= 0) {
             log_warn("upload to the spool");
             upload_reset(c);
-            send_error(c, m->tag, 0, PROTO_E_INTERNAL, "the spool cannot take "
-                       "the upload (disk full?)");
+            fatal_error(c, m->tag, PROTO_E_INTERNAL, "the spool cannot take "
+                        "the upload (disk full?)");
             return;
         }
         p += w;
@@ -480,7 +540,7 @@ static void on_submit_end(conn *c, const proto_msg *m)
         snprintf(msg, sizeof msg, "SUBMIT_END after %" PRIu64 " of %" PRIu64
                  " announced bytes", c->upload_got, c->upload_total);
         upload_reset(c);
-        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, msg);
+        fatal_error(c, m->tag, PROTO_E_BAD_REQUEST, msg);
         return;
     }
     close(c->upload_fd);
@@ -489,10 +549,6 @@ static void on_submit_end(conn *c, const proto_msg *m)
     c->pending = NULL;
     c->state = C_READY;
     c->awaiting++;
-    /* the stream flags ride on the tag's reply; keep them in the meta's
-     * unused slot until ACCEPTED comes back */
-    js->meta.ov_depth = js->meta.ov_depth;
-    c->upload_tag = m->tag;
     jobs_submit(js);
 }
 
@@ -625,16 +681,17 @@ static void on_hello(conn *c, const proto_msg *m)
     const proto_hello *h = &m->u.hello;
     if (h->min_version > PROTO_VERSION || h->max_version < PROTO_VERSION) {
         char msg[160];
-        snprintf(msg, sizeof msg, "this server speaks protocol version %d only; "
-                 "the client offers %u..%u", PROTO_VERSION, h->min_version,
-                 h->max_version);
+        snprintf(msg, sizeof msg, "this server speaks protocol versions %d to %d; "
+                 "the client offered %u to %u", PROTO_VERSION, PROTO_VERSION,
+                 h->min_version, h->max_version);
         send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
         c->closing = 1;
         return;
     }
-    if (h->auth_method != PROTO_AUTH_NONE) {
-        send_error(c, m->tag, 0, PROTO_E_AUTH, "no authentication method is "
-                   "enabled on this server; use method 0 (none)");
+    if (h->auth_method != PROTO_AUTH_NONE || h->credentials.len != 0) {
+        send_error(c, m->tag, 0, PROTO_E_AUTH, h->auth_method != PROTO_AUTH_NONE ?
+                   "no authentication method is enabled on this server; use "
+                   "method 0 (none)" : "method 0 (none) takes no credentials");
         c->closing = 1;
         return;
     }
@@ -662,16 +719,22 @@ static void on_frame(conn *c, const proto_msg *m)
         on_hello(c, m);
         return;
     case C_UPLOAD:
-        if (m->type == PROTO_DATA)
+        if ((m->type == PROTO_DATA || m->type == PROTO_SUBMIT_END) &&
+            m->tag != c->upload_tag) {
+            char msg[128];
+            snprintf(msg, sizeof msg, "%s carries tag %u, not the SUBMIT's %u; "
+                     "the upload is dropped", proto_type_name(m->type), m->tag,
+                     c->upload_tag);
+            upload_reset(c);
+            fatal_error(c, m->tag, PROTO_E_SEQUENCE, msg);
+        } else if (m->type == PROTO_DATA)
             on_data(c, m);
         else if (m->type == PROTO_SUBMIT_END)
             on_submit_end(c, m);
-        else if (m->type == PROTO_PING)
-            on_request(c, m);
         else {
             upload_reset(c);
-            send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "only DATA and "
-                       "SUBMIT_END may follow SUBMIT; the upload is dropped");
+            fatal_error(c, m->tag, PROTO_E_SEQUENCE, "only DATA and "
+                        "SUBMIT_END may follow SUBMIT; the upload is dropped");
         }
         return;
     case C_READY:
@@ -724,9 +787,13 @@ static void conn_input(conn *c)
         }
         proto_msg m;
         if (proto_decode(&h, c->rbuf + pos + PROTO_HEADER_SIZE, &m, &err) < 0) {
-            send_err(c, h.tag, 0, &err);
+            /* before HELLO_OK and inside an upload every error ends the
+             * connection (PROTOCOL.md 5.1) */
+            if (c->state != C_READY)
+                err.fatal = 1;
             if (c->state == C_UPLOAD)
                 upload_reset(c);
+            send_err(c, h.tag, 0, &err);
         } else {
             c->last_rx_ms = jobs_now_ms();
             on_frame(c, &m);
@@ -741,6 +808,15 @@ static void conn_input(conn *c)
 
 static void conn_readable(conn *c)
 {
+    if (c->drain_ms) {
+        uint8_t junk[4096];
+        ssize_t r;
+        while ((r = recv(c->fd, junk, sizeof junk, 0)) > 0)
+            ;
+        if (r == 0 || (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR))
+            conn_close(c, "closed after a fatal error");
+        return;
+    }
     for (int rounds = 0; rounds < 16 && !c->closing; rounds++) {
         if (c->rcap - c->rlen < 4096) {
             size_t ncap = c->rcap < 64 * 1024 ? 64 * 1024 : c->rcap;
@@ -913,8 +989,8 @@ static void on_jobs_events(void)
                     if (jobs_snapshot_get(e->job_id, &snap) == 0)
                         m.u.accepted.queue_pos = snap.info.queue_pos;
                     send_msg(c, &m);
-                    if (c->upload_flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
-                        stream_open(c, e->tag, e->job_id, c->upload_flags, NULL);
+                    if (e->stream_flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
+                        stream_open(c, e->tag, e->job_id, e->stream_flags, NULL);
                 }
                 conn_pump(c, now);
             }
@@ -930,28 +1006,27 @@ static void on_tick(int64_t now)
 {
     for (conn *c = S.conns, *cn; c; c = cn) {
         cn = c->next;
-        if (c->state == C_HANDSHAKE &&
-            now - c->created_ms > (int64_t)S.cfg.handshake_timeout * 1000) {
-            send_error(c, 0, 0, PROTO_E_TIMEOUT, "no HELLO in time");
-            flush_out(c);
-            conn_close(c, "handshake timeout");
+        if (c->drain_ms) {
+            if (now - c->drain_ms > 1000)
+                conn_close(c, "closed after a fatal error");
             continue;
         }
         if (c->stall_ms && now - c->stall_ms > PROTO_WRITE_STALL_TIMEOUT_S * 1000) {
             conn_close(c, "the peer stopped reading");
             continue;
         }
-        if (c->nstreams == 0 && !c->awaiting && c->state != C_UPLOAD &&
-            now - c->last_rx_ms > (int64_t)S.cfg.idle_timeout * 1000) {
+        if (!c->closing && c->state == C_HANDSHAKE &&
+            now - c->created_ms > (int64_t)S.cfg.handshake_timeout * 1000) {
+            log_debug("%s: no HELLO in time", c->peer);
+            send_error(c, 0, 0, PROTO_E_TIMEOUT, "no HELLO in time");
+        } else if (!c->closing && c->nstreams == 0 && !c->awaiting &&
+                   now - c->last_rx_ms > (int64_t)S.cfg.idle_timeout * 1000) {
+            /* an upload that stalls for as long counts as idle too */
+            log_debug("%s: idle for too long", c->peer);
             send_error(c, 0, 0, PROTO_E_TIMEOUT, "idle for too long");
-            flush_out(c);
-            conn_close(c, "idle timeout");
-            continue;
         }
-        if (c->nstreams)
+        if (c->nstreams || c->closing)
             conn_pump(c, now);
-        else if (c->closing && proto_buf_size(&c->out) == 0)
-            conn_close(c, "closed after an error");
     }
 }
 
@@ -1194,7 +1269,7 @@ int server_run(const config *cfg, server_reload_fn reload)
             on_tick(now);
             last_tick = now;
         }
-        if (now - last_expire >= 10000) {
+        if (now - last_expire >= 1000) {
             jobs_expire(now);
             last_expire = now;
         }

@@ -455,13 +455,52 @@ static void c_i64(codec *c, int64_t *v, const char *what)
     *v = to_signed(x, 8);
 }
 
-/* What a string may contain, beyond being UTF-8 without NUL. */
+/* What a string may contain, beyond being UTF-8 without NUL
+ * (PROTOCOL.md section 3). */
 enum str_kind {
     STR_TEXT,       /* messages: tab and newline allowed */
     STR_LINE,       /* labels, software: no control characters */
-    STR_NAME,       /* file names: a non-empty line, no '/' '\\', not . or .. */
-    STR_NAME_OPT    /* a name or empty */
+    STR_NAME,       /* the scene name: a line without '/' or '\\', not "."
+                     * or ".."; may be empty */
+    STR_PATH        /* an attachment name: a non-empty relative path, see
+                     * path_problem() */
 };
+
+/* 1 if s[0..n) is "." or "..". */
+static int is_dot_name(const uint8_t *s, size_t n)
+{
+    return (n == 1 && s[0] == '.') || (n == 2 && s[0] == '.' && s[1] == '.');
+}
+
+/*
+ * The path rules of an attachment name, checked after str_problem() has
+ * found a line without backslashes: not empty, not starting with '/', and
+ * every component between slashes non-empty and neither "." nor "..". So a
+ * name never leaves the job's own files, and has no redundant spelling
+ * ("./a", "a//b") that a byte-wise lookup would miss.
+ * Returns NULL, or why not with *at the offset of the bad component.
+ */
+static const char *path_problem(const uint8_t *s, size_t n, size_t *at)
+{
+    size_t start = 0, i;
+
+    *at = 0;
+    if (n == 0)
+        return "must not be empty";
+    if (s[0] == '/')
+        return "must be a relative path, not start with '/'";
+    for (i = 0; i <= n; i++) {
+        if (i < n && s[i] != '/')
+            continue;
+        *at = start;
+        if (i == start)
+            return "has an empty path component (\"//\" or a trailing '/')";
+        if (is_dot_name(s + start, i - start))
+            return "has a \".\" or \"..\" path component";
+        start = i + 1;
+    }
+    return NULL;
+}
 
 /* Returns NULL if s[0..n) is acceptable for kind, else why not. */
 static const char *str_problem(const uint8_t *s, size_t n, enum str_kind kind,
@@ -469,10 +508,8 @@ static const char *str_problem(const uint8_t *s, size_t n, enum str_kind kind,
 {
     size_t i = 0;
 
-    if (kind == STR_NAME && n == 0)
-        return "must not be empty";
-    if ((kind == STR_NAME || kind == STR_NAME_OPT) &&
-        ((n == 1 && s[0] == '.') || (n == 2 && s[0] == '.' && s[1] == '.')))
+    *at = 0;
+    if (kind == STR_NAME && is_dot_name(s, n))
         return "must not be \".\" or \"..\"";
     while (i < n) {
         uint8_t b = s[i];
@@ -486,9 +523,10 @@ static const char *str_problem(const uint8_t *s, size_t n, enum str_kind kind,
             if ((b < 0x20 || b == 0x7f) &&
                 (kind != STR_TEXT || (b != '\t' && b != '\n')))
                 return "contains a control character";
-            if ((kind == STR_NAME || kind == STR_NAME_OPT) &&
-                (b == '/' || b == '\\'))
-                return "contains a path separator";
+            if ((kind == STR_NAME || kind == STR_PATH) && b == '\\')
+                return "contains a backslash";
+            if (kind == STR_NAME && b == '/')
+                return "contains a path separator '/'";
             i++;
             continue;
         }
@@ -519,7 +557,7 @@ static const char *str_problem(const uint8_t *s, size_t n, enum str_kind kind,
         }
         i += len;
     }
-    return NULL;
+    return kind == STR_PATH ? path_problem(s, n, at) : NULL;
 }
 
 /* A string: u16 length, then UTF-8 bytes. */
@@ -709,7 +747,7 @@ static void visit_attachments(codec *c, proto_submit *m)
         proto_attachment *a = &m->attachments[i];
 
         snprintf(c->item, sizeof c->item, "attachments[%" PRIu32 "].", i);
-        c_str(c, &a->name, PROTO_MAX_NAME, STR_NAME, "name");
+        c_str(c, &a->name, PROTO_MAX_NAME, STR_PATH, "name");
         c_u64(c, &a->size, "size");
         want_max(c, a->size, PROTO_MAX_ATTACHMENT_BYTES, "size");
         want_u(c, a->size, 1, UINT64_MAX, "size");
@@ -741,7 +779,7 @@ static void visit_submit(codec *c, proto_submit *m)
     c_u8(c, &m->compression, "compression");
     c_u32(c, &m->scene_size, "scene size");
     c_str(c, &m->label, PROTO_MAX_LABEL, STR_LINE, "label");
-    c_str(c, &m->scene_name, PROTO_MAX_NAME, STR_NAME_OPT, "scene name");
+    c_str(c, &m->scene_name, PROTO_MAX_NAME, STR_NAME, "scene name");
 
     want_flags(c, m->flags, PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS, "flags");
     want_i(c, m->priority, PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, "priority");
@@ -926,7 +964,7 @@ static void visit_job_info(codec *c, proto_job_info *m)
     c_i64(c, &m->eta_ms, "remaining");
     c_u8(c, &m->state, "state");
     c_str(c, &m->label, PROTO_MAX_LABEL, STR_LINE, "label");
-    c_str(c, &m->scene_name, PROTO_MAX_NAME, STR_NAME_OPT, "scene name");
+    c_str(c, &m->scene_name, PROTO_MAX_NAME, STR_NAME, "scene name");
     c_str(c, &m->message, PROTO_MAX_MESSAGE, STR_TEXT, "message");
 
     want_job(c, m->job_id);

@@ -213,7 +213,9 @@ typedef struct proto_ping {             /* PING and PONG */
 } proto_ping;
 
 typedef struct proto_attachment {
-    proto_str name;                     /* as the scene's "file" names it */
+    proto_str name;                     /* as the scene's "file" names it: a
+                                         * relative path such as
+                                         * "meshes/rock.tmsh" (PROTOCOL.md 3) */
     uint64_t size;                      /* bytes, 1 .. PROTO_MAX_ATTACHMENT_BYTES */
 } proto_attachment;
 
@@ -230,7 +232,8 @@ typedef struct proto_submit {
     uint8_t compression;                /* enum proto_compression */
     uint32_t scene_size;                /* JSON bytes, first in the upload */
     proto_str label;
-    proto_str scene_name;               /* for error messages; may be empty */
+    proto_str scene_name;               /* for error messages; may be empty;
+                                         * a file name, never a path */
     uint32_t nattachments;
     proto_attachment attachments[PROTO_MAX_ATTACHMENTS];
 } proto_submit;

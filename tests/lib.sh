@@ -16,20 +16,20 @@ fail() { T_FAILED=$((T_FAILED + 1)); echo "FAIL: $*" >&2; }
 
 # check DESCRIPTION CMD... : passes when CMD exits 0
 check() {
-    d=$1; shift
+    _desc=$1; shift
     if "$@" >"$T_TMP/out" 2>"$T_TMP/err"; then ok; else
-        fail "$d"; sed 's/^/    /' "$T_TMP/err" | head -20 >&2; fi
+        fail "$_desc"; sed 's/^/    /' "$T_TMP/err" | head -20 >&2; fi
 }
 
 # check_fails DESCRIPTION STATUS PATTERN CMD... : CMD must exit with STATUS
 # and print PATTERN (grep -E) on stderr
 check_fails() {
-    d=$1; st=$2; pat=$3; shift 3
-    "$@" >"$T_TMP/out" 2>"$T_TMP/err"; rc=$?
-    if [ "$rc" -ne "$st" ]; then
-        fail "$d: exit $rc, expected $st"; sed 's/^/    /' "$T_TMP/err" | head -5 >&2
-    elif ! grep -Eq -- "$pat" "$T_TMP/err"; then
-        fail "$d: stderr lacks '$pat'"; sed 's/^/    /' "$T_TMP/err" | head -5 >&2
+    _desc=$1; _st=$2; _pat=$3; shift 3
+    "$@" >"$T_TMP/out" 2>"$T_TMP/err"; _rc=$?
+    if [ "$_rc" -ne "$_st" ]; then
+        fail "$_desc: exit $_rc, expected $_st"; sed 's/^/    /' "$T_TMP/err" | head -5 >&2
+    elif ! grep -Eq -- "$_pat" "$T_TMP/err"; then
+        fail "$_desc: stderr lacks '$_pat'"; sed 's/^/    /' "$T_TMP/err" | head -5 >&2
     else ok; fi
 }
 
@@ -38,23 +38,25 @@ finish() {
     [ "$T_FAILED" -eq 0 ]
 }
 
-# start_daemon [FLAGS...]: starts tesserad on a free loopback port with a
+# start_daemon [FLAGS...]: starts tesserad on a free loopback port (or on
+# $D_LISTEN) with a
 # spool and a Unix socket under $T_TMP; sets D_PID, D_ADDR (HOST:PORT),
 # D_SOCK, D_SPOOL and exports TESSERA_SERVER. Reuses $D_SPOOL if set.
 start_daemon() {
     D_SPOOL=${D_SPOOL:-$T_TMP/spool}
     D_SOCK=$T_TMP/tesserad.sock
     D_LOG=$T_TMP/tesserad.log
-    "$TESSERAD" --listen 127.0.0.1:0 --socket "$D_SOCK" --spool "$D_SPOOL" \
+    "$TESSERAD" --listen "${D_LISTEN:-127.0.0.1:0}" --socket "$D_SOCK" --spool "$D_SPOOL" \
         --log-level debug "$@" >"$T_TMP/tesserad.out" 2>>"$D_LOG" &
     D_PID=$!
-    i=0
-    while [ $i -lt 100 ]; do
+    D_ADDR=
+    _i=0
+    while [ $_i -lt 100 ]; do
         D_ADDR=$(sed -n 's/^tesserad: listening on \([^ ]*\).*/\1/p' "$T_TMP/tesserad.out")
         [ -n "$D_ADDR" ] && break
         kill -0 "$D_PID" 2>/dev/null || break
         sleep 0.05
-        i=$((i + 1))
+        _i=$((_i + 1))
     done
     if [ -z "$D_ADDR" ]; then
         echo "tesserad did not start:" >&2

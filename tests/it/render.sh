@@ -31,6 +31,28 @@ check "fig3 is 480x270" sh -c \
 check "preview is a PNG" sh -c \
     "head -c 8 '$T_TMP/fig3.png' | od -An -tx1 | grep -q '89 50 4e 47 0d 0a 1a 0a'"
 
+# channels as exrheader (the C++ library) sees them
+check "exrheader lists R G B A as half" sh -c "exrheader '$T_TMP/fig3.exr' |
+    grep -c '^ *[RGBA], 16-bit floating-point' | grep -qx 4"
+check "exrheader: tiled 64x64, random y" sh -c "exrheader '$T_TMP/fig3.exr' |
+    grep -q 'tile size 64 by 64' && exrheader '$T_TMP/fig3.exr' | grep -q 'random y'"
+
+# pixels that read back are the analytic answer: a diffuse sphere seen and
+# lit head on from d = 4 gives kd * color * energy / d^2 at the centre
+cat >"$T_TMP/centre.json" <<'JSON'
+{"render": {"width": 33, "height": 33, "spp": 1, "depth": 1},
+ "camera": {"position": [0, 0, 5], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov": 20},
+ "lights": [{"position": [0, 0, 5], "color": [1, 0.5, 0.25], "energy": 100}],
+ "objects": [{"type": "sphere", "radius": 1,
+   "material": {"diffuse_color": [0.5, 0.5, 0.5], "specular_color": [0, 0, 0]}}]}
+JSON
+check "centre pixel scene renders (float)" "$TESSERAD" render "$T_TMP/centre.json" \
+    -o "$T_TMP/centre.exr" -q --float --tile 16
+check "centre pixel is kd*I/d^2 = (3.125, 1.5625, 0.78125, 1)" sh -c \
+    "[ \"\$('$EXRCHECK' pixel '$T_TMP/centre.exr' 16 16)\" = '3.125 1.5625 0.78125 1' ]"
+check "a corner pixel sees the black background" sh -c \
+    "[ \"\$('$EXRCHECK' pixel '$T_TMP/centre.exr' 0 0)\" = '0 0 0 1' ]"
+
 # determinism: threads x tile size x order, float output, 4 spp
 "$TESSERAD" render scenes/fig3.json -o "$T_TMP/d0.exr" -q --float --spp 4 \
     --threads 1 --order rows --tile 64

@@ -877,7 +877,7 @@ TEST(value_checks)
     expect_refused(&m, PROTO_E_BAD_REQUEST, "duplicate name");
     sample(PROTO_SUBMIT, &m);
     m.u.submit.attachments[1].name = proto_str_from("../etc/passwd");
-    expect_refused(&m, PROTO_E_BAD_REQUEST, "path in name");
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "dot-dot component");
     sample(PROTO_SUBMIT, &m);
     m.u.submit.attachments[1].name = proto_str_from("..");
     expect_refused(&m, PROTO_E_BAD_REQUEST, "dot-dot");
@@ -949,13 +949,13 @@ TEST(decoder_rejects_bad_values)
     CHECK_STR_CONTAINS(err.msg, "NUL");
     free(copy);
 
-    /* Attachment named "a/b". */
+    /* Attachment named "/a/b": an absolute path. */
     n = submit_prefix(p, "x");
     put32(p + n, 1);
-    put16(p + n + 4, 3);
-    memcpy(p + n + 6, "a/b", 3);
-    put64(p + n + 9, 10);
-    CHECK(decode_payload(PROTO_SUBMIT, p, n + 17, &d, &err, &copy) == -1);
+    put16(p + n + 4, 4);
+    memcpy(p + n + 6, "/a/b", 4);
+    put64(p + n + 10, 10);
+    CHECK(decode_payload(PROTO_SUBMIT, p, n + 18, &d, &err, &copy) == -1);
     CHECK_STR_CONTAINS(err.msg, "attachments[0].name");
     free(copy);
 
@@ -1116,6 +1116,144 @@ TEST(tiles_and_bitmaps)
     CHECK(proto_tile_check(&ii.u.image_info, &t.u.tile, &err) == -1);
 }
 
+/* --- names ----------------------------------------------------------- */
+
+/* Decodes a SUBMIT whose only attachment is called name (len bytes) and
+ * whose scene is called scene; returns what proto_decode returned. */
+static int decode_names(const char *name, size_t len, const char *scene,
+                        proto_msg *d, proto_err *err)
+{
+    static uint8_t p[1024];
+    size_t n = 46, sl = strlen(scene);
+    uint8_t *copy;
+    int rc;
+
+    memset(p, 0, 46);
+    put32(p + 28, (uint32_t)-1);        /* depth -1 */
+    p[40] = PROTO_PIXEL_HALF;
+    put32(p + 42, 100);                 /* scene size */
+    put16(p + n, 0);                    /* label "" */
+    n += 2;
+    put16(p + n, (uint16_t)sl);
+    memcpy(p + n + 2, scene, sl);
+    n += 2 + sl;
+    put32(p + n, 1);
+    put16(p + n + 4, (uint16_t)len);
+    memcpy(p + n + 6, name, len);
+    put64(p + n + 6 + len, 10);
+    rc = decode_payload(PROTO_SUBMIT, p, n + 14 + len, d, err, &copy);
+    free(copy);     /* d's views are not used after this */
+    return rc == 1 ? 0 : -1;
+}
+
+/* Encodes the sample SUBMIT with attachments[1] called name and the scene
+ * called scene; returns what proto_encode returned. */
+static int encode_names(const char *name, const char *scene, proto_err *err)
+{
+    proto_msg m;
+    proto_buf b;
+    int rc;
+
+    sample(PROTO_SUBMIT, &m);
+    m.u.submit.attachments[1].name = proto_str_from(name);
+    m.u.submit.scene_name = proto_str_from(scene);
+    proto_buf_init(&b, 0);
+    rc = proto_encode(&b, &m, err);
+    proto_buf_free(&b);
+    return rc;
+}
+
+/* Attachment names are relative paths (PROTOCOL.md section 3): a scene may
+ * keep its meshes in subfolders, but no name may climb out of the job's
+ * folder or spell one file two ways. The scene name stays a plain name. */
+TEST(attachment_names)
+{
+    static const char *const good[] = {
+        "rock.tmsh", "meshes/rock.tmsh", "a/b/c/d.tmsh", ".hidden.tmsh",
+        "..a", "a..", "meshes/..rock", "x/.y/z", "a b/c d.tmsh",
+        "\xc3\xa9t\xc3\xa9/maillage.tmsh",        /* UTF-8 */
+    };
+    static const struct { const char *name, *why; } bad[] = {
+        { "", "empty" },
+        { "/abs.tmsh", "relative" },
+        { "/", "relative" },
+        { "a//b.tmsh", "empty path component" },
+        { "meshes/", "empty path component" },
+        { ".", "\".\" or \"..\" path component" },
+        { "..", "\".\" or \"..\" path component" },
+        { "./rock.tmsh", "\".\" or \"..\" path component" },
+        { "meshes/./rock.tmsh", "\".\" or \"..\" path component" },
+        { "../rock.tmsh", "\".\" or \"..\" path component" },
+        { "meshes/../../rock.tmsh", "\".\" or \"..\" path component" },
+        { "meshes/..", "\".\" or \"..\" path component" },
+        { "meshes\\rock.tmsh", "backslash" },
+        { "mesh\trock", "control character" },
+        { "mesh\xc0\xafrock", "UTF-8" },
+    };
+    static char longest[PROTO_MAX_NAME + 2];
+    proto_msg d;
+    proto_err err;
+    size_t i;
+
+    for (i = 0; i < sizeof good / sizeof good[0]; i++) {
+        if (decode_names(good[i], strlen(good[i]), "s.json", &d, &err) < 0 ||
+            encode_names(good[i], "s.json", &err) < 0) {
+            fprintf(stderr, "  refused \"%s\": %s\n", good[i], err.msg);
+            CHECK(!"a good attachment name was refused");
+        }
+    }
+    CHECK(decode_names("meshes/rock.tmsh", 16, "", &d, &err) == 0);
+    CHECK(d.u.submit.nattachments == 1);
+
+    for (i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+        /* From the wire: the payload is malformed, fatal (section 6). */
+        memset(&err, 0, sizeof err);
+        if (decode_names(bad[i].name, strlen(bad[i].name), "s.json", &d,
+                         &err) == 0) {
+            fprintf(stderr, "  decoder accepted \"%s\"\n", bad[i].name);
+            CHECK(!"a bad attachment name was accepted");
+            continue;
+        }
+        CHECK(err.code == PROTO_E_BAD_FRAME && err.fatal);
+        CHECK_STR_CONTAINS(err.msg, "SUBMIT: attachments[0].name ");
+        CHECK_STR_CONTAINS(err.msg, bad[i].why);
+        /* From the caller: a bad message, refused before it is sent. */
+        memset(&err, 0, sizeof err);
+        CHECK(encode_names(bad[i].name, "s.json", &err) == -1);
+        CHECK(err.code == PROTO_E_BAD_REQUEST);
+        CHECK_STR_CONTAINS(err.msg, "attachments[1].name");
+    }
+
+    /* The offset names the component at fault. */
+    CHECK(decode_names("a/b//c", 6, "s.json", &d, &err) == -1);
+    CHECK_STR_CONTAINS(err.msg, "(at byte 4)");
+    CHECK(decode_names("a/b/..", 6, "s.json", &d, &err) == -1);
+    CHECK_STR_CONTAINS(err.msg, "(at byte 4)");
+
+    /* 255 bytes is the limit, slashes included. */
+    memset(longest, 'a', sizeof longest);
+    longest[1] = '/';
+    CHECK(decode_names(longest, PROTO_MAX_NAME, "s.json", &d, &err) == 0);
+    CHECK(decode_names(longest, PROTO_MAX_NAME + 1, "s.json", &d, &err) == -1);
+    CHECK(err.code == PROTO_E_TOO_LARGE);
+
+    /* The scene name keeps the plain-name rule: empty is fine, a path is
+     * not (it is only used in messages, and old readers of job records
+     * refuse a slash in it). */
+    CHECK(decode_names("m.tmsh", 6, "", &d, &err) == 0);
+    CHECK(decode_names("m.tmsh", 6, "..fig 1.json", &d, &err) == 0);
+    CHECK(encode_names("m.tmsh", "", &err) == 0);
+    CHECK(decode_names("m.tmsh", 6, "scenes/fig1.json", &d, &err) == -1);
+    CHECK(err.code == PROTO_E_BAD_FRAME);
+    CHECK_STR_CONTAINS(err.msg, "SUBMIT: scene name contains a path separator");
+    CHECK(encode_names("m.tmsh", "scenes/fig1.json", &err) == -1);
+    CHECK(err.code == PROTO_E_BAD_REQUEST);
+    CHECK(decode_names("m.tmsh", 6, "..", &d, &err) == -1);
+    CHECK_STR_CONTAINS(err.msg, "scene name must not be");
+    CHECK(decode_names("m.tmsh", 6, "fig\\1.json", &d, &err) == -1);
+    CHECK_STR_CONTAINS(err.msg, "scene name contains a backslash");
+}
+
 TEST(names_and_errors)
 {
     proto_err err;
@@ -1163,6 +1301,7 @@ int main(void)
     RUN(random_garbage);
     RUN(mutated_frames);
     RUN(tiles_and_bitmaps);
+    RUN(attachment_names);
     RUN(names_and_errors);
     return test_summary("test_proto");
 }

@@ -1,0 +1,484 @@
+/*
+ * main.c -- `tessera`, the command-line client of tesserad: the command
+ * line, --help and --version, the server address, then one command.
+ *
+ *   tessera [GLOBAL OPTIONS] COMMAND [ARGS] [OPTIONS]
+ *
+ * Two tables drive the parser: the commands (name, arguments, help) and
+ * the options (name, argument, bounds, the commands that take it).
+ * Options may come before or after the command, in any order; "--" ends
+ * them. An argument that looks like a negative number ("-5") is an
+ * argument, not an option, so `tessera priority 17 -5` works. What the
+ * commands do is in cmd_*.c; this file only checks and fills client_opts.
+ */
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "client/client.h"
+#include "render/exrio.h"
+
+enum cmd { C_SUBMIT, C_STATUS, C_LIST, C_WAIT, C_CANCEL, C_PRIORITY, C_FETCH,
+           C_HELP, NCMDS };
+
+typedef struct command {
+    const char *name;
+    int nargs;                          /* positional arguments, exactly */
+    int (*run)(const client_opts *, const net_addr *);
+    const char *synopsis;               /* after "tessera NAME " */
+    const char *summary;
+    const char *help;                   /* details for `tessera NAME --help` */
+} command;
+
+static const command commands[NCMDS] = {
+    [C_SUBMIT] = {"submit", 1, cmd_submit, "SCENE -o OUT.exr [options]",
+        "render a scene on the server, write the image",
+        "Uploads SCENE.json and the mesh files it names (\"file\" of mesh\n"
+        "objects, read relative to the scene's folder), then receives the\n"
+        "image tile by tile into OUT.exr (written as OUT.exr.tmp.PID, renamed\n"
+        "when complete). A broken connection is retried for 30 s and the\n"
+        "stream resumed without losing or repeating a tile. On Ctrl-C the\n"
+        "job keeps rendering on the server: `tessera fetch JOB` gets it.\n"},
+    [C_STATUS] = {"status", 1, cmd_jobs_status, "JOB", "show one job", ""},
+    [C_LIST] = {"list", 0, cmd_jobs_list, "[--state S]", "list the jobs",
+        "Columns: id, state, priority, progress, size, spp, label (or scene),\n"
+        "submitted. --state takes a comma-separated list of queued, running,\n"
+        "done, failed, cancelled, active (queued,running), finished\n"
+        "(done,failed,cancelled) or all.\n"},
+    [C_WAIT] = {"wait", 1, cmd_wait, "JOB",
+        "wait for a job to end (exit status: how)", ""},
+    [C_CANCEL] = {"cancel", 1, cmd_jobs_cancel, "JOB", "cancel a job", ""},
+    [C_PRIORITY] = {"priority", 2, cmd_jobs_priority, "JOB N",
+        "set a job's priority (-100..100)", ""},
+    [C_FETCH] = {"fetch", 1, cmd_fetch, "JOB -o OUT.exr",
+        "write a job's image (waiting for missing tiles)",
+        "Works while the job renders, after it finished and after the daemon\n"
+        "restarted. The file is written as OUT.exr.tmp.PID and renamed when\n"
+        "complete.\n"},
+    [C_HELP] = {"help", -1, NULL, "[COMMAND]", "this help, or a command's", ""},
+};
+
+enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
+              O_WIDTH, O_HEIGHT, O_DEPTH, O_PRIORITY, O_LABEL, O_TILE, O_FLOAT,
+              O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW };
+
+#define ALL_CMDS    ((1u << NCMDS) - 1)
+#define ONLY(c)     (1u << (c))
+
+typedef struct option_def {
+    const char *name;
+    char short_name;
+    const char *arg;                    /* NULL: takes no argument */
+    long lo, hi;                        /* bounds of an integer argument */
+    unsigned cmds;                      /* ONLY(C_...) bits */
+    enum opt_id id;
+    const char *help;
+} option_def;
+
+static const option_def options[] = {
+    {"server", 0, "ADDR", 0, 0, ALL_CMDS, O_SERVER,
+     "HOST:PORT, or a Unix socket path (anything with a '/')"},
+    {"json", 0, NULL, 0, 0, ALL_CMDS, O_JSON,
+     "print one JSON object per line on stdout, for scripts"},
+    {"quiet", 'q', NULL, 0, 0, ALL_CMDS, O_QUIET, "print nothing but errors"},
+    {"help", 'h', NULL, 0, 0, ALL_CMDS, O_HELP, "show help and exit"},
+    {"version", 0, NULL, 0, 0, ALL_CMDS, O_VERSION, "show the version and exit"},
+    {"output", 'o', "FILE", 0, 0, ONLY(C_SUBMIT) | ONLY(C_FETCH), O_OUTPUT,
+     "the EXR file to write"},
+    {"preview", 0, "FILE", 0, 0, ONLY(C_SUBMIT) | ONLY(C_FETCH), O_PREVIEW,
+     "also write an 8-bit sRGB PNG preview of the finished image"},
+    {"spp", 0, "N", 1, RT_MAX_SPP, ONLY(C_SUBMIT), O_SPP,
+     "samples per pixel (overrides the scene)"},
+    {"width", 0, "W", 1, RT_MAX_RESOLUTION, ONLY(C_SUBMIT), O_WIDTH,
+     "image width (overrides the scene)"},
+    {"height", 0, "H", 1, RT_MAX_RESOLUTION, ONLY(C_SUBMIT), O_HEIGHT,
+     "image height (overrides the scene)"},
+    {"depth", 0, "D", 0, RT_MAX_DEPTH, ONLY(C_SUBMIT), O_DEPTH,
+     "maximum recursion depth (overrides the scene)"},
+    {"priority", 0, "N", PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, ONLY(C_SUBMIT),
+     O_PRIORITY, "-100..100, higher runs first (default 0)"},
+    {"label", 0, "TEXT", 0, 0, ONLY(C_SUBMIT), O_LABEL,
+     "a label shown by `tessera list`"},
+    {"tile", 0, "N", RT_MIN_TILE, RT_MAX_TILE, ONLY(C_SUBMIT), O_TILE,
+     "tile size in pixels (default: the server's, 64)"},
+    {"float", 0, NULL, 0, 0, ONLY(C_SUBMIT), O_FLOAT,
+     "32-bit float channels (default: half)"},
+    {"half", 0, NULL, 0, 0, ONLY(C_SUBMIT), O_HALF, "16-bit half channels"},
+    {"compression", 0, "C", 0, 0, ONLY(C_SUBMIT), O_COMPRESSION,
+     "none, rle (default), zips, zip, piz, pxr24, b44, b44a"},
+    {"detach", 0, NULL, 0, 0, ONLY(C_SUBMIT), O_DETACH,
+     "print the job id once accepted and exit; no image"},
+    {"state", 0, "S", 0, 0, ONLY(C_LIST), O_STATE,
+     "only jobs in these states (see `tessera list --help`)"},
+};
+#define NOPTIONS (sizeof options / sizeof options[0])
+
+static const char exit_table[] =
+    "Exit status:\n"
+    "    0  success (the job is done)\n"
+    "    1  the job failed (submit, wait, fetch)\n"
+    "    2  the job was cancelled (submit, wait, fetch)\n"
+    "   64  usage: a bad command line\n"
+    "   65  data error: the server refused the scene (the message says\n"
+    "       file:line:col and the JSON path) or the request (e.g. cancelling\n"
+    "       a finished job)\n"
+    "   66  cannot read the scene or a mesh file; no such job\n"
+    "   69  unavailable: cannot connect, or the server refused or is busy\n"
+    "   73  cannot create or write the output file\n"
+    "   75  temporary failure: the connection broke and did not come back\n"
+    "       within 30 s (the job itself is kept by the server)\n"
+    "   76  protocol error: the server sent something invalid\n"
+    "   77  permission denied: the job belongs to another user\n"
+    "  130  interrupted (Ctrl-C); a submitted job keeps rendering\n";
+
+static void print_option(FILE *f, const option_def *d)
+{
+    char left[40];
+
+    if (d->short_name)
+        snprintf(left, sizeof left, "-%c, --%s%s%s", d->short_name, d->name,
+                 d->arg ? " " : "", d->arg ? d->arg : "");
+    else
+        snprintf(left, sizeof left, "    --%s%s%s", d->name, d->arg ? " " : "",
+                 d->arg ? d->arg : "");
+    fprintf(f, "  %-22s %s\n", left, d->help);
+}
+
+static void usage(FILE *f)
+{
+    fprintf(f, "usage: tessera [--server ADDR] [--json] [-q] COMMAND [ARGS] "
+            "[OPTIONS]\n\nCommands:\n");
+    for (int i = 0; i < NCMDS; i++)
+        fprintf(f, "  %-9s %-27s %s\n", commands[i].name, commands[i].synopsis,
+                commands[i].summary);
+    fprintf(f, "\nGlobal options (before or after the command):\n");
+    for (size_t i = 0; i < NOPTIONS; i++) {
+        if (options[i].cmds != ALL_CMDS)
+            continue;
+        print_option(f, &options[i]);
+    }
+    fprintf(f, "\nThe server is --server, else $TESSERA_SERVER (same syntax), "
+            "else the\nUnix socket %s if it exists, else 127.0.0.1:%d.\n"
+            "`tessera COMMAND --help` describes a command.\n\n%s",
+            PROTO_UNIX_PATH, PROTO_TCP_PORT, exit_table);
+}
+
+static void command_help(FILE *f, enum cmd c)
+{
+    fprintf(f, "usage: tessera %s %s\n\n%s.\n", commands[c].name,
+            commands[c].synopsis, commands[c].summary);
+    if (commands[c].help[0])
+        fprintf(f, "\n%s", commands[c].help);
+    int any = 0;
+    for (size_t i = 0; i < NOPTIONS; i++) {
+        if (options[i].cmds == ALL_CMDS || !(options[i].cmds & ONLY(c)))
+            continue;
+        if (!any++)
+            fprintf(f, "\nOptions:\n");
+        print_option(f, &options[i]);
+    }
+    fprintf(f, "\nGlobal options: --server ADDR, --json, -q/--quiet; see "
+            "`tessera --help`.\n\n%s", exit_table);
+}
+
+static int usage_error(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+
+/* Prints "tessera: ..." and a hint; returns EX_USAGE. */
+static int usage_error(const char *fmt, ...)
+{
+    va_list ap;
+
+    fputs("tessera: ", stderr);
+    va_start(ap, fmt);
+    vfprintf(stderr, fmt, ap);
+    va_end(ap);
+    fputs("\n(try `tessera --help`)\n", stderr);
+    return EX_USAGE;
+}
+
+/* A decimal integer in [lo, hi], the whole string. */
+static int parse_long(const char *s, long lo, long hi, long *out)
+{
+    char *end;
+    long v;
+
+    if (!*s)
+        return -1;
+    v = strtol(s, &end, 10);
+    if (*end || v < lo || v > hi)
+        return -1;
+    *out = v;
+    return 0;
+}
+
+static int looks_negative(const char *s)
+{
+    return s[0] == '-' && s[1] >= '0' && s[1] <= '9';
+}
+
+static int parse_states(const char *s, uint32_t *mask)
+{
+    static const struct { const char *name; uint32_t bits; } names[] = {
+        {"queued", 1u << PROTO_JOB_QUEUED}, {"running", 1u << PROTO_JOB_RUNNING},
+        {"done", 1u << PROTO_JOB_DONE}, {"failed", 1u << PROTO_JOB_FAILED},
+        {"cancelled", 1u << PROTO_JOB_CANCELLED},
+        {"active", 1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING},
+        {"finished", 1u << PROTO_JOB_DONE | 1u << PROTO_JOB_FAILED |
+                     1u << PROTO_JOB_CANCELLED},
+        {"all", 0},
+    };
+    *mask = 0;
+    while (*s) {
+        size_t n = strcspn(s, ","), i;
+        for (i = 0; i < sizeof names / sizeof names[0]; i++)
+            if (strlen(names[i].name) == n && !strncmp(names[i].name, s, n))
+                break;
+        if (i == sizeof names / sizeof names[0])
+            return -1;
+        *mask |= names[i].bits;
+        s += n;
+        if (*s == ',')
+            s++;
+    }
+    return 0;
+}
+
+/* A label the protocol carries: a line of at most 256 bytes of UTF-8. */
+static int label_ok(const char *s)
+{
+    size_t n = strlen(s), i = 0;
+
+    if (n > PROTO_MAX_LABEL)
+        return 0;
+    while (i < n) {
+        size_t k = client_utf8_seq((const unsigned char *)s + i, n - i);
+        if (k == 0 || (unsigned char)s[i] < 0x20 || s[i] == 0x7f)
+            return 0;
+        i += k;
+    }
+    return 1;
+}
+
+/* Applies one option with its argument (NULL when it takes none). */
+static int apply(client_opts *o, const option_def *d, const char *arg,
+                 const char **server, int *want_help, int *want_version)
+{
+    long v = 0;
+    char flag[40];
+
+    snprintf(flag, sizeof flag, "--%s", d->name);
+    if (d->lo != 0 || d->hi != 0) {
+        if (parse_long(arg, d->lo, d->hi, &v) < 0) {
+            char range[64];
+            snprintf(range, sizeof range, "%ld..%ld, got '%.20s'", d->lo, d->hi, arg);
+            return usage_error("%s: expected an integer %s", flag, range);
+        }
+    }
+    switch (d->id) {
+    case O_SERVER:  *server = arg; break;
+    case O_JSON:    o->json = 1; break;
+    case O_QUIET:   o->quiet = 1; break;
+    case O_HELP:    *want_help = 1; break;
+    case O_VERSION: *want_version = 1; break;
+    case O_OUTPUT:  o->output = arg; break;
+    case O_PREVIEW: o->preview = arg; break;
+    case O_SPP:     o->spp = (uint32_t)v; break;
+    case O_WIDTH:   o->width = (uint32_t)v; break;
+    case O_HEIGHT:  o->height = (uint32_t)v; break;
+    case O_DEPTH:   o->depth = (int32_t)v; break;
+    case O_PRIORITY: o->priority = (int32_t)v; break;
+    case O_TILE:    o->tile = (uint32_t)v; break;
+    case O_FLOAT:   o->pixel_type = PROTO_PIXEL_FLOAT; break;
+    case O_HALF:    o->pixel_type = PROTO_PIXEL_HALF; break;
+    case O_DETACH:  o->detach = 1; break;
+    case O_LABEL:
+        if (!label_ok(arg))
+            return usage_error("%s: expected a line of at most 256 bytes of "
+                               "UTF-8 without control characters", flag);
+        o->label = arg;
+        break;
+    case O_COMPRESSION: {
+        int c = exrio_compression_parse(arg);
+        if (c < 0 || c > PROTO_COMPRESS_MAX)
+            return usage_error("%s: unknown '%s' (none, rle, zips, zip, piz, "
+                               "pxr24, b44, b44a)", flag, arg);
+        o->compression = (uint8_t)c;
+        break;
+    }
+    case O_STATE:
+        if (parse_states(arg, &o->state_mask) < 0)
+            return usage_error("%s: unknown state in '%s' (queued, running, "
+                               "done, failed, cancelled, active, finished, all)",
+                               flag, arg);
+        break;
+    }
+    return 0;
+}
+
+typedef struct seen {
+    const option_def *def;
+    const char *arg;
+} seen;
+
+/* Parses the command line into opts' storage and runs the command. */
+static int run(int argc, char **argv, seen *opts)
+{
+    client_opts o;
+    net_addr addr;
+    client_err e;
+    const char *server = NULL, *cmdname = NULL, *pos[3];
+    int npos = 0, want_help = 0, want_version = 0, only_args = 0, rc;
+    int cmd = -1;
+    int nopts = 0;
+
+    memset(&o, 0, sizeof o);
+    o.depth = -1;
+    o.pixel_type = PROTO_PIXEL_HALF;
+    o.compression = PROTO_COMPRESS_RLE;
+
+    /* pass 1: split options from arguments */
+    for (int i = 1; i < argc; i++) {
+        const char *s = argv[i];
+        const option_def *d = NULL;
+        const char *arg = NULL;
+
+        if (only_args || s[0] != '-' || !s[1] || looks_negative(s)) {
+            if (!cmdname)
+                cmdname = s;
+            else if (npos < 3)
+                pos[npos++] = s;
+            else
+                npos++;
+            continue;
+        }
+        if (!strcmp(s, "--")) {
+            only_args = 1;
+            continue;
+        }
+        if (s[1] == '-') {
+            const char *eq = strchr(s + 2, '=');
+            size_t n = eq ? (size_t)(eq - s - 2) : strlen(s + 2);
+            for (size_t k = 0; k < NOPTIONS; k++)
+                if (strlen(options[k].name) == n && !strncmp(options[k].name, s + 2, n))
+                    d = &options[k];
+            if (!d)
+                return usage_error("unknown option '%s'", s);
+            if (eq && !d->arg)
+                return usage_error("%s takes no value", s);
+            if (eq)
+                arg = eq + 1;
+        } else {
+            for (size_t k = 0; k < NOPTIONS; k++)
+                if (options[k].short_name == s[1])
+                    d = &options[k];
+            if (!d || (!d->arg && s[2]))
+                return usage_error("unknown option '%s'", s);
+            if (s[2])
+                arg = s + 2;
+        }
+        if (d->arg && !arg) {
+            if (i + 1 >= argc)
+                return usage_error("--%s needs a value (%s)", d->name, d->arg);
+            arg = argv[++i];
+        }
+        opts[nopts].def = d;
+        opts[nopts++].arg = arg;
+    }
+
+    if (cmdname) {
+        for (int k = 0; k < NCMDS; k++)
+            if (!strcmp(commands[k].name, cmdname))
+                cmd = k;
+        if (cmd < 0)
+            return usage_error("unknown command '%s'", cmdname);
+    }
+    /* pass 2: check each option against the command, in order */
+    for (int k = 0; k < nopts; k++) {
+        const option_def *d = opts[k].def;
+        if (cmd >= 0 && cmd != C_HELP && !(d->cmds & ONLY(cmd)))
+            return usage_error("--%s is not an option of `tessera %s`", d->name,
+                               commands[cmd].name);
+        if (cmd < 0 && d->cmds != ALL_CMDS)
+            return usage_error("--%s needs a command", d->name);
+        if ((rc = apply(&o, d, opts[k].arg, &server, &want_help, &want_version)))
+            return rc;
+    }
+
+    if (want_version) {
+        printf("%s (protocol version %d)\n", CLIENT_SOFTWARE, PROTO_VERSION);
+        return 0;
+    }
+    if (cmd == C_HELP) {
+        if (npos == 0) {
+            usage(stdout);
+            return 0;
+        }
+        for (int k = 0; k < NCMDS; k++)
+            if (!strcmp(commands[k].name, pos[0])) {
+                command_help(stdout, (enum cmd)k);
+                return 0;
+            }
+        return usage_error("unknown command '%s'", pos[0]);
+    }
+    if (want_help) {
+        if (cmd < 0)
+            usage(stdout);
+        else
+            command_help(stdout, (enum cmd)cmd);
+        return 0;
+    }
+    if (cmd < 0) {
+        usage(stderr);
+        return EX_USAGE;
+    }
+    if (npos != commands[cmd].nargs)
+        return usage_error("usage: tessera %s %s", commands[cmd].name,
+                           commands[cmd].synopsis);
+    for (int k = 0; k < npos; k++)
+        o.args[k] = pos[k];
+    o.nargs = npos;
+
+    /* what the commands take for granted */
+    uint64_t job;
+    if (cmd != C_SUBMIT && cmd != C_LIST && client_parse_job(o.args[0], &job) < 0)
+        return usage_error("%s: expected a job id (a number > 0), got '%s'",
+                           commands[cmd].name, o.args[0]);
+    if (cmd == C_PRIORITY) {
+        long v;
+        if (parse_long(o.args[1], PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, &v) < 0)
+            return usage_error("priority: expected an integer -100..100, got "
+                               "'%s'", o.args[1]);
+        o.priority = (int32_t)v;
+    }
+    if (cmd == C_SUBMIT && o.detach && o.output && !o.quiet && !o.json)
+        fprintf(stderr, "tessera: --detach: %s is not written now; `tessera "
+                "fetch JOB -o %s` writes it\n", o.output, o.output);
+    if ((cmd == C_SUBMIT && !o.detach && !o.output) || (cmd == C_FETCH && !o.output))
+        return usage_error("%s: no output file (-o OUT.exr)%s", commands[cmd].name,
+                           cmd == C_SUBMIT ? ", or --detach" : "");
+
+    if (server ? net_addr_parse(server, &addr, &e) < 0
+               : net_addr_default(&addr, &e) < 0) {
+        client_err_print(&e);
+        return EX_USAGE;
+    }
+    client_json = o.json;
+    client_quiet = o.quiet;
+    client_signals_install();
+    return commands[cmd].run(&o, &addr);
+}
+
+int main(int argc, char **argv)
+{
+    seen *opts = calloc((size_t)argc + 1, sizeof *opts);
+    int rc;
+
+    if (!opts) {
+        fputs("tessera: out of memory\n", stderr);
+        return EX_OSERR;
+    }
+    rc = run(argc, argv, opts);
+    free(opts);
+    return rc;
+}

@@ -1,0 +1,555 @@
+/*
+ * net.c -- the client's side of a TSRP connection: server addresses,
+ * connect and handshake, and frames in and out.
+ *
+ * Blocking sockets with poll() for every wait, so each wait has a timeout
+ * and a signal (SIGINT) ends it. Every received frame goes through
+ * proto_frame_decode: the header is checked (magic, flags, type, the
+ * length against that type's limit) before the receive buffer grows to
+ * hold the payload, and the payload is fully validated before anyone
+ * looks at it. A server that sends garbage gets EX_PROTOCOL, never a
+ * crash. This file knows nothing of jobs, scenes or images.
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <poll.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "client/client.h"
+
+/* Receive buffer to start with: most frames fit; tiles grow it. */
+#define RBUF_INITIAL    (64u * 1024u)
+
+#define CONNECT_MS      10000   /* TCP connect */
+#define HANDSHAKE_MS    10000   /* HELLO to HELLO_OK (the server's own bound) */
+#define SEND_STALL_MS   60000   /* a write that makes no progress */
+
+struct net_conn {
+    int fd;
+    uint8_t *rbuf;
+    size_t roff, rlen, rcap;    /* undecoded bytes are [roff, rlen) */
+    size_t last;                /* size of the frame handed out last */
+    proto_buf out;
+    uint32_t next_tag;
+    char software[PROTO_MAX_SOFTWARE + 1];
+    char where[sizeof ((net_addr *)0)->text];
+};
+
+/* --- addresses ----------------------------------------------------------- */
+
+int net_addr_parse(const char *spec, net_addr *a, client_err *e)
+{
+    const char *colon;
+    size_t hl;
+
+    memset(a, 0, sizeof *a);
+    snprintf(a->text, sizeof a->text, "%s", spec);
+    if (!*spec) {
+        client_err_set(e, EX_USAGE, "empty server address");
+        return -1;
+    }
+    if (strchr(spec, '/')) {
+        if (strlen(spec) >= sizeof a->path) {
+            client_err_set(e, EX_USAGE, "%s: socket path longer than %zu bytes",
+                           spec, sizeof a->path - 1);
+            return -1;
+        }
+        a->is_unix = 1;
+        snprintf(a->path, sizeof a->path, "%s", spec);
+        return 0;
+    }
+    if (spec[0] == '[') {                       /* [v6]:port */
+        const char *close = strchr(spec, ']');
+        if (!close || (close[1] && close[1] != ':'))
+            goto bad;
+        hl = (size_t)(close - spec - 1);
+        colon = close[1] ? close + 1 : NULL;
+        if (hl == 0 || hl >= sizeof a->host)
+            goto bad;
+        memcpy(a->host, spec + 1, hl);
+    } else {
+        colon = strrchr(spec, ':');
+        if (colon && strchr(spec, ':') != colon)
+            colon = NULL;                       /* a bare v6 address */
+        hl = colon ? (size_t)(colon - spec) : strlen(spec);
+        if (hl == 0 || hl >= sizeof a->host)
+            goto bad;
+        memcpy(a->host, spec, hl);
+    }
+    if (colon) {
+        const char *p = colon + 1;
+        long port = 0;
+        if (!*p || strlen(p) > 5)
+            goto bad;
+        for (; *p; p++) {
+            if (*p < '0' || *p > '9')
+                goto bad;
+            port = port * 10 + (*p - '0');
+        }
+        if (port < 1 || port > 65535)
+            goto bad;
+        snprintf(a->port, sizeof a->port, "%ld", port);
+    } else {
+        snprintf(a->port, sizeof a->port, "%d", PROTO_TCP_PORT);
+    }
+    return 0;
+bad:
+    client_err_set(e, EX_USAGE, "%s: expected HOST:PORT or a socket path "
+                   "(containing '/')", spec);
+    return -1;
+}
+
+int net_addr_default(net_addr *a, client_err *e)
+{
+    const char *env = getenv("TESSERA_SERVER");
+    struct stat st;
+    char spec[32];
+
+    if (env && *env) {
+        if (net_addr_parse(env, a, e) < 0) {
+            client_err_prefix(e, "TESSERA_SERVER: ");
+            return -1;
+        }
+        return 0;
+    }
+    if (stat(PROTO_UNIX_PATH, &st) == 0 && S_ISSOCK(st.st_mode))
+        return net_addr_parse(PROTO_UNIX_PATH, a, e);
+    snprintf(spec, sizeof spec, "127.0.0.1:%d", PROTO_TCP_PORT);
+    return net_addr_parse(spec, a, e);
+}
+
+/* --- waiting ------------------------------------------------------------- */
+
+/* Waits for events on fd until deadline (monotonic ms, -1: none). Returns
+ * 1 when ready, 0 on timeout, -1 when interrupted by a signal (e set). */
+static int wait_fd(int fd, short events, int64_t deadline, client_err *e)
+{
+    for (;;) {
+        struct pollfd p = {.fd = fd, .events = events};
+        int ms = -1;
+        if (client_interrupted())
+            return client_err_interrupted(e);
+        if (deadline >= 0) {
+            int64_t left = deadline - client_now_ms();
+            if (left <= 0)
+                return 0;
+            ms = left > 1000000 ? 1000000 : (int)left;
+        }
+        int r = poll(&p, 1, ms);
+        if (r > 0)
+            return 1;
+        if (r == 0)
+            continue;               /* re-checks the deadline */
+        if (errno != EINTR) {
+            client_err_set(e, EX_OSERR, "poll: %s", strerror(errno));
+            return -1;
+        }
+    }
+}
+
+static int64_t deadline_of(int timeout_ms)
+{
+    return timeout_ms < 0 ? -1 : client_now_ms() + timeout_ms;
+}
+
+static void set_lost(client_err *e, const net_conn *c, const char *what)
+{
+    client_err_set(e, EX_TEMPFAIL, "%s: %s", c->where, what);
+    e->lost = 1;
+}
+
+/* --- connecting ---------------------------------------------------------- */
+
+static int connect_unix(const net_addr *a, client_err *e)
+{
+    struct sockaddr_un sun;
+    int fd = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+
+    if (fd < 0) {
+        client_err_set(e, EX_OSERR, "socket: %s", strerror(errno));
+        return -1;
+    }
+    memset(&sun, 0, sizeof sun);
+    sun.sun_family = AF_UNIX;
+    memcpy(sun.sun_path, a->path, strlen(a->path) + 1);
+    while (connect(fd, (struct sockaddr *)&sun, sizeof sun) < 0) {
+        if (errno == EINTR && !client_interrupted())
+            continue;
+        if (errno == EINTR) {
+            close(fd);
+            return client_err_interrupted(e);
+        }
+        client_err_set(e, EX_UNAVAILABLE, "cannot connect to %s: %s",
+                       a->text, strerror(errno));
+        e->lost = 1;
+        close(fd);
+        return -1;
+    }
+    return fd;
+}
+
+/* Non-blocking connect to one address with a timeout; the socket is
+ * blocking again on success. Returns fd, or -1 with errno-like *why. */
+static int connect_one(const struct addrinfo *ai, int64_t deadline, int *why,
+                       client_err *e)
+{
+    int fd = socket(ai->ai_family, ai->ai_socktype | SOCK_CLOEXEC | SOCK_NONBLOCK,
+                    ai->ai_protocol);
+    int soerr = 0;
+    socklen_t sl = sizeof soerr;
+
+    if (fd < 0) {
+        *why = errno;
+        return -1;
+    }
+    if (connect(fd, ai->ai_addr, ai->ai_addrlen) < 0) {
+        if (errno != EINPROGRESS) {
+            *why = errno;
+            goto fail;
+        }
+        int r = wait_fd(fd, POLLOUT, deadline, e);
+        if (r < 0) {
+            *why = EINTR;
+            goto fail;
+        }
+        if (r == 0) {
+            *why = ETIMEDOUT;
+            goto fail;
+        }
+        if (getsockopt(fd, SOL_SOCKET, SO_ERROR, &soerr, &sl) < 0 || soerr) {
+            *why = soerr ? soerr : errno;
+            goto fail;
+        }
+    }
+    int fl = 1;
+    setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &fl, sizeof fl);
+    setsockopt(fd, SOL_SOCKET, SO_KEEPALIVE, &fl, sizeof fl);
+    int flags = fcntl(fd, F_GETFL);
+    if (flags < 0 || fcntl(fd, F_SETFL, flags & ~O_NONBLOCK) < 0) {
+        *why = errno;
+        goto fail;
+    }
+    return fd;
+fail:
+    close(fd);
+    return -1;
+}
+
+static int connect_tcp(const net_addr *a, client_err *e)
+{
+    struct addrinfo hints, *res = NULL, *ai;
+    int64_t deadline = deadline_of(CONNECT_MS);
+    int fd = -1, why = 0, r;
+
+    memset(&hints, 0, sizeof hints);
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    r = getaddrinfo(a->host, a->port, &hints, &res);
+    if (r != 0) {
+        client_err_set(e, EX_UNAVAILABLE, "%s: %s", a->text,
+                       r == EAI_SYSTEM ? strerror(errno) : gai_strerror(r));
+        /* a name that does not resolve now may resolve in a moment */
+        e->lost = r == EAI_AGAIN;
+        return -1;
+    }
+    for (ai = res; ai && fd < 0; ai = ai->ai_next) {
+        fd = connect_one(ai, deadline, &why, e);
+        if (fd < 0 && why == EINTR) {
+            freeaddrinfo(res);
+            return client_err_interrupted(e);
+        }
+    }
+    freeaddrinfo(res);
+    if (fd < 0) {
+        client_err_set(e, EX_UNAVAILABLE, "cannot connect to %s: %s", a->text,
+                       strerror(why));
+        e->lost = 1;
+    }
+    return fd;
+}
+
+static void conn_free(net_conn *c)
+{
+    if (!c)
+        return;
+    if (c->fd >= 0)
+        close(c->fd);
+    free(c->rbuf);
+    proto_buf_free(&c->out);
+    free(c);
+}
+
+net_conn *net_open(const net_addr *a, client_err *e)
+{
+    net_conn *c = calloc(1, sizeof *c);
+    proto_msg m, r;
+
+    if (!c) {
+        client_err_set(e, EX_OSERR, "out of memory");
+        return NULL;
+    }
+    c->fd = -1;
+    proto_buf_init(&c->out, 0);
+    snprintf(c->where, sizeof c->where, "%s", a->text);
+    c->rbuf = malloc(RBUF_INITIAL);
+    if (!c->rbuf) {
+        client_err_set(e, EX_OSERR, "out of memory");
+        goto fail;
+    }
+    c->rcap = RBUF_INITIAL;
+    c->fd = a->is_unix ? connect_unix(a, e) : connect_tcp(a, e);
+    if (c->fd < 0)
+        goto fail;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_HELLO;
+    m.u.hello.min_version = PROTO_VERSION;
+    m.u.hello.max_version = PROTO_VERSION;
+    m.u.hello.auth_method = PROTO_AUTH_NONE;
+    m.u.hello.software = proto_str_from(CLIENT_SOFTWARE);
+    if (net_request(c, &m, PROTO_HELLO_OK, &r, HANDSHAKE_MS, e) < 0) {
+        /* a refusal during the handshake (BUSY, SHUTDOWN) is "try later" */
+        if (e->status == EX_TEMPFAIL || e->lost)
+            e->status = EX_UNAVAILABLE;
+        if (r.type == PROTO_ERROR && r.u.error.code == PROTO_E_BUSY)
+            e->lost = 1;
+        goto fail;
+    }
+    if (r.u.hello_ok.version != PROTO_VERSION) {
+        client_err_set(e, EX_PROTOCOL, "%s: the server chose protocol version "
+                       "%u; this client speaks only %d", c->where,
+                       (unsigned)r.u.hello_ok.version, PROTO_VERSION);
+        goto fail;
+    }
+    snprintf(c->software, sizeof c->software, "%.*s",
+             (int)r.u.hello_ok.software.len, r.u.hello_ok.software.ptr);
+    return c;
+fail:
+    conn_free(c);
+    return NULL;
+}
+
+net_conn *net_open_retry(const net_addr *a, int64_t budget_ms, client_err *e)
+{
+    int64_t end = client_now_ms() + budget_ms;
+    int64_t pause = 200;
+    net_conn *c;
+
+    for (;;) {
+        c = net_open(a, e);
+        if (c || !e->lost)
+            return c;
+        int64_t now = client_now_ms();
+        if (now >= end) {
+            client_err_append(e, " (gave up after %lld s)",
+                              (long long)(budget_ms / 1000));
+            e->status = EX_TEMPFAIL;
+            return NULL;
+        }
+        if (pause > end - now)
+            pause = end - now;
+        client_warn("%s; retrying in %.1f s", e->msg, (double)pause / 1000.0);
+        struct timespec ts = {.tv_sec = pause / 1000,
+                              .tv_nsec = (pause % 1000) * 1000000};
+        while (nanosleep(&ts, &ts) < 0 && errno == EINTR)
+            if (client_interrupted()) {
+                client_err_interrupted(e);
+                return NULL;
+            }
+        pause = pause * 2 > 5000 ? 5000 : pause * 2;
+    }
+}
+
+void net_close(net_conn *c)
+{
+    conn_free(c);
+}
+
+uint32_t net_tag(net_conn *c)
+{
+    if (++c->next_tag == 0)
+        c->next_tag = 1;
+    return c->next_tag;
+}
+
+const char *net_where(const net_conn *c)
+{
+    return c->where;
+}
+
+/* --- frames -------------------------------------------------------------- */
+
+int net_send(net_conn *c, const proto_msg *m, client_err *e)
+{
+    proto_err perr;
+
+    if (proto_encode(&c->out, m, &perr) < 0) {
+        /* the codec checks what we send as the server would: our bug, or
+         * an option the command line let through */
+        client_err_set(e, perr.code == PROTO_E_INTERNAL ? EX_OSERR : EX_SOFTWARE,
+                       "cannot send %s: %s", proto_type_name(m->type), perr.msg);
+        return -1;
+    }
+    while (proto_buf_size(&c->out) > 0) {
+        ssize_t n = send(c->fd, proto_buf_pending(&c->out),
+                         proto_buf_size(&c->out), MSG_NOSIGNAL | MSG_DONTWAIT);
+        if (n > 0) {
+            proto_buf_consume(&c->out, (size_t)n);
+            continue;
+        }
+        if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
+            int r = wait_fd(c->fd, POLLOUT, deadline_of(SEND_STALL_MS), e);
+            if (r < 0)
+                return -1;
+            if (r == 0) {
+                set_lost(e, c, "the server stopped reading");
+                return -1;
+            }
+            continue;
+        }
+        if (n < 0 && errno == EINTR) {
+            if (client_interrupted())
+                return client_err_interrupted(e);
+            continue;
+        }
+        /* the server closed: what it said last (an ERROR) is worth more
+         * than EPIPE; net_recv finds it */
+        set_lost(e, c, n < 0 ? strerror(errno) : "connection closed");
+        proto_buf_consume(&c->out, proto_buf_size(&c->out));
+        return -1;
+    }
+    return 0;
+}
+
+int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
+{
+    int64_t deadline = deadline_of(timeout_ms);
+
+    c->roff += c->last;
+    c->last = 0;
+    if (c->roff == c->rlen)
+        c->roff = c->rlen = 0;
+    for (;;) {
+        size_t used = 0;
+        proto_err perr;
+        int r = proto_frame_decode(c->rbuf + c->roff, c->rlen - c->roff, m,
+                                   &used, &perr);
+        if (r > 0) {
+            if (proto_type_from_client(m->type)) {
+                client_err_set(e, EX_PROTOCOL, "%s: protocol error: the server "
+                               "sent %s, a client message", c->where,
+                               proto_type_name(m->type));
+                return -1;
+            }
+            c->last = used;
+            return 1;
+        }
+        if (r < 0) {
+            client_err_set(e, EX_PROTOCOL, "%s: protocol error: %s (%s)",
+                           c->where, perr.msg, proto_error_name(perr.code));
+            return -1;
+        }
+        /* used is what the frame needs: the header has been checked, so it
+         * is at most a header plus PROTO_MAX_FRAME */
+        if (c->roff + used > c->rcap) {
+            memmove(c->rbuf, c->rbuf + c->roff, c->rlen - c->roff);
+            c->rlen -= c->roff;
+            c->roff = 0;
+        }
+        if (used > c->rcap) {
+            uint8_t *nb = realloc(c->rbuf, used);
+            if (!nb) {
+                client_err_set(e, EX_OSERR, "out of memory for a frame of %zu "
+                               "bytes", used);
+                return -1;
+            }
+            c->rbuf = nb;
+            c->rcap = used;
+        }
+        r = wait_fd(c->fd, POLLIN, deadline, e);
+        if (r <= 0)
+            return r;
+        ssize_t n = recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
+        if (n > 0) {
+            c->rlen += (size_t)n;
+        } else if (n == 0) {
+            set_lost(e, c, c->rlen > c->roff ? "connection closed in the "
+                     "middle of a frame" : "connection closed by the server");
+            return -1;
+        } else if (errno == EINTR) {
+            if (client_interrupted())
+                return client_err_interrupted(e);
+        } else if (errno != EAGAIN) {
+            set_lost(e, c, strerror(errno));
+            return -1;
+        }
+    }
+}
+
+int net_await(net_conn *c, uint32_t tag, proto_msg *reply, int timeout_ms,
+              client_err *e)
+{
+    int64_t deadline = deadline_of(timeout_ms);
+    int left = -1;
+
+    if (deadline >= 0) {
+        int64_t l = deadline - client_now_ms();
+        left = l < 0 ? 0 : (int)l;
+    }
+    reply->type = 0;
+    int r = net_recv(c, reply, left, e);
+    if (r < 0)
+        return -1;
+    if (r == 0) {
+        client_err_set(e, EX_TEMPFAIL, "%s: no answer from the server in %d s",
+                       c->where, timeout_ms / 1000);
+        e->lost = 1;
+        return -1;
+    }
+    if (reply->type == PROTO_ERROR && (reply->tag == tag || reply->tag == 0)) {
+        client_err_server(e, &reply->u.error);
+        return -1;
+    }
+    if (reply->tag != tag) {
+        client_err_set(e, EX_PROTOCOL, "%s: protocol error: got %s with tag %u "
+                       "while waiting for the answer to tag %u", c->where,
+                       proto_type_name(reply->type), (unsigned)reply->tag,
+                       (unsigned)tag);
+        return -1;
+    }
+    return 0;
+}
+
+int net_request(net_conn *c, proto_msg *m, uint16_t want, proto_msg *reply,
+                int timeout_ms, client_err *e)
+{
+    client_err serr;
+
+    m->tag = net_tag(c);
+    reply->type = 0;
+    /* when the send fails the server may have said why it closed: its
+     * ERROR, read below, tells more than EPIPE */
+    if (net_send(c, m, &serr) < 0 && !serr.lost) {
+        *e = serr;
+        return -1;
+    }
+    if (net_await(c, m->tag, reply, timeout_ms, e) < 0)
+        return -1;
+    if (reply->type != want) {
+        client_err_set(e, EX_PROTOCOL, "%s: protocol error: expected %s in "
+                       "answer to %s, got %s", c->where, proto_type_name(want),
+                       proto_type_name(m->type), proto_type_name(reply->type));
+        return -1;
+    }
+    return 0;
+}

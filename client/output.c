@@ -1,0 +1,203 @@
+/*
+ * output.c -- the EXR file a stream fills: a temporary file next to the
+ * final path, written with exrio_writer from the chunks exactly as the
+ * server sent them, renamed into place only once complete.
+ *
+ * The header comes from IMAGE_INFO alone (exrio builds it the way the
+ * server's encoder did, so the chunk bytes stay valid). A bitmap records
+ * every tile written: it refuses a second copy of a tile and it is the
+ * ATTACH.have of a resume. Whatever happens, no half-written file is left
+ * at the final path, and output_free removes the temporary one.
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "client/client.h"
+#include "render/exrio.h"
+
+struct output {
+    char *path;             /* final */
+    char *tmp;              /* PATH.tmp.PID */
+    exrio_writer *w;
+    exrio_info info;
+    uint32_t tiles_x, ntiles, written;
+    uint8_t *have;
+    size_t have_len;
+    char *preview;          /* PNG to write after the commit, or NULL */
+};
+
+int output_set_preview(output *o, const char *png, client_err *e)
+{
+    free(o->preview);
+    o->preview = strdup(png);
+    if (!o->preview) {
+        client_err_set(e, EX_OSERR, "out of memory");
+        return -1;
+    }
+    return 0;
+}
+
+/* The finished file, read back through OpenEXRCore, as an sRGB PNG. */
+static int write_preview(output *o, client_err *e)
+{
+    char err[512];
+    exrio_info info;
+    float *px = NULL;
+    int rc = exrio_read(o->path, &info, &px, err, sizeof err);
+    if (rc == 0)
+        rc = preview_write_png(o->preview, info.width, info.height, px, err,
+                               sizeof err);
+    free(px);
+    if (rc < 0)
+        client_err_set(e, EX_CANTCREAT, "preview: %s", err);
+    return rc;
+}
+
+output *output_new(const char *path, client_err *e)
+{
+    output *o = calloc(1, sizeof *o);
+    size_t n = strlen(path) + 32;
+    struct stat st;
+    int fd;
+
+    if (!o || !(o->path = strdup(path)) || !(o->tmp = malloc(n))) {
+        client_err_set(e, EX_OSERR, "out of memory");
+        goto fail;
+    }
+    snprintf(o->tmp, n, "%s.tmp.%ld", path, (long)getpid());
+    if (stat(path, &st) == 0 && S_ISDIR(st.st_mode)) {
+        client_err_set(e, EX_CANTCREAT, "%s: is a directory", path);
+        goto fail;
+    }
+    /* fail before anything is submitted when the folder takes no file */
+    fd = open(o->tmp, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+    if (fd < 0) {
+        client_err_set(e, EX_CANTCREAT, "%s: cannot create %s: %s", path,
+                       o->tmp, strerror(errno));
+        goto fail;
+    }
+    close(fd);
+    unlink(o->tmp);
+    return o;
+fail:
+    if (o) {
+        free(o->path);
+        free(o->tmp);
+        free(o);
+    }
+    return NULL;
+}
+
+int output_begin(output *o, const proto_image_info *ii, client_err *e)
+{
+    char err[512];
+
+    o->info.width = (int)ii->width;
+    o->info.height = (int)ii->height;
+    o->info.tile_w = (int)ii->tile_w;
+    o->info.tile_h = (int)ii->tile_h;
+    o->info.pixel_type = ii->pixel_type;
+    o->info.compression = ii->compression;
+    o->tiles_x = ii->tiles_x;
+    o->ntiles = ii->tiles_x * ii->tiles_y;     /* <= PROTO_MAX_TILES, checked */
+    o->have_len = proto_bitmap_bytes(o->ntiles);
+    o->have = calloc(1, o->have_len ? o->have_len : 1);
+    if (!o->have) {
+        client_err_set(e, EX_OSERR, "out of memory");
+        return -1;
+    }
+    o->w = exrio_writer_open(o->tmp, &o->info, err, sizeof err);
+    if (!o->w) {
+        /* exrio_info_check failing means the server's IMAGE_INFO is one
+         * the protocol allows but no EXR writer can declare */
+        client_err_set(e, EX_CANTCREAT, "%s: %s", o->path, err);
+        return -1;
+    }
+    return 0;
+}
+
+int output_started(const output *o)
+{
+    return o->w != NULL;
+}
+
+int output_put(output *o, uint32_t tx, uint32_t ty, const uint8_t *chunk,
+               size_t len, client_err *e)
+{
+    char err[512];
+    uint32_t i = ty * o->tiles_x + tx;          /* checked against the grid */
+
+    if (proto_bitmap_get(o->have, o->have_len, i)) {
+        client_err_set(e, EX_PROTOCOL, "protocol error: the server sent tile "
+                       "(%u, %u) twice", (unsigned)tx, (unsigned)ty);
+        return -1;
+    }
+    if (exrio_writer_put(o->w, (int)tx, (int)ty, chunk, len, err, sizeof err) < 0) {
+        client_err_set(e, EX_CANTCREAT, "%s", err);
+        return -1;
+    }
+    proto_bitmap_set(o->have, o->have_len, i);
+    o->written++;
+    return 0;
+}
+
+const uint8_t *output_have(const output *o, size_t *len)
+{
+    *len = o->have_len;
+    return o->have;
+}
+
+uint32_t output_tiles_written(const output *o)
+{
+    return o->written;
+}
+
+int output_commit(output *o, client_err *e)
+{
+    char err[512];
+    exrio_writer *w = o->w;
+
+    o->w = NULL;
+    if (o->written != o->ntiles) {
+        exrio_writer_abort(w);
+        client_err_set(e, EX_PROTOCOL, "protocol error: the job is done but "
+                       "%u of %u tiles arrived", (unsigned)o->written,
+                       (unsigned)o->ntiles);
+        return -1;
+    }
+    if (exrio_writer_finish(w, err, sizeof err) < 0) {
+        client_err_set(e, EX_CANTCREAT, "%s", err);
+        return -1;
+    }
+    if (rename(o->tmp, o->path) < 0) {
+        client_err_set(e, EX_CANTCREAT, "cannot rename %s to %s: %s", o->tmp,
+                       o->path, strerror(errno));
+        unlink(o->tmp);
+        return -1;
+    }
+    if (o->preview)
+        return write_preview(o, e);
+    return 0;
+}
+
+const char *output_path(const output *o)
+{
+    return o->path;
+}
+
+void output_free(output *o)
+{
+    if (!o)
+        return;
+    exrio_writer_abort(o->w);       /* removes the temporary file */
+    free(o->have);
+    free(o->preview);
+    free(o->path);
+    free(o->tmp);
+    free(o);
+}

@@ -1,0 +1,208 @@
+#!/bin/sh
+# daemon.sh -- tesserad as a shared host, through the tessera client:
+# many clients at once, cancel, priorities that reorder the queue, list and
+# status that tell the truth, a client killed mid-stream, and the daemon
+# SIGKILLed at several points and restarted: every accepted job completes,
+# bit-identical to the one-shot render, rendering only the tiles it lacked.
+# Also the config file's errors.
+. tests/lib.sh
+
+TESSERA="$B/tessera"
+
+# jget JOB KEY: one field of `tessera --json status JOB`
+jget() {
+    "$TESSERA" --json status "$1" 2>/dev/null |
+        python3 -c 'import json,sys; print(json.load(sys.stdin)[sys.argv[1]])' "$2"
+}
+
+# wait_tiles JOB N: until the job has at least N tiles (10 s at most)
+wait_tiles() {
+    _i=0
+    while [ $_i -lt 400 ]; do
+        _d=$(jget "$1" tiles_done)
+        [ -n "$_d" ] && [ "$_d" -ge "$2" ] && return 0
+        sleep 0.025
+        _i=$((_i + 1))
+    done
+    return 1
+}
+
+# submit_bg OUT VAR ARGS...: `tessera --json submit ARGS` in the
+# background (its pid in $SUB_PID); once accepted, the job id is in $VAR
+submit_bg() {
+    _out=$1; _var=$2; shift 2
+    "$TESSERA" --json submit "$@" >"$_out" 2>/dev/null &
+    SUB_PID=$!
+    _i=0
+    while ! grep -q '"job"' "$_out" 2>/dev/null && [ $_i -lt 200 ]; do
+        sleep 0.025; _i=$((_i + 1)); done
+    eval "$_var=\$(python3 -c 'import json,sys
+for l in open(sys.argv[1]):
+    o = json.loads(l)
+    if \"job\" in o: print(o[\"job\"]); break' \"\$_out\")"
+}
+
+# a job slow enough on one worker to be caught in the middle
+SLOW="scenes/spheres.json --width 640 --height 360 --spp 8"
+"$TESSERAD" render scenes/spheres.json --width 640 --height 360 --spp 8 \
+    -o "$T_TMP/slow-ref.exr" -q
+"$TESSERAD" render scenes/fig3.json --width 160 --height 90 -o "$T_TMP/small-ref.exr" -q
+
+# --- config file errors name file and line ---------------------------------
+printf 'threads = 2\n# comment\nthread = 3\n' >"$T_TMP/bad.conf"
+check_fails "unknown config key" 64 "bad.conf:3: unknown key 'thread'" \
+    "$TESSERAD" --config "$T_TMP/bad.conf"
+printf 'retention = soon\n' >"$T_TMP/bad.conf"
+check_fails "bad config value" 64 "bad.conf:1: retention: expected an integer" \
+    "$TESSERAD" --config "$T_TMP/bad.conf"
+check_fails "bad flag value" 64 "--threads: expected an integer 0..1024" \
+    "$TESSERAD" --threads many
+printf 'threads = 1\nlog_level = debug\n' >"$T_TMP/good.conf"
+check "a good config file and flags combine" sh -c \
+    "'$TESSERAD' --config '$T_TMP/good.conf' --tile 32 --print-config |
+     grep -q '^threads = 1' && '$TESSERAD' --config '$T_TMP/good.conf' --tile 32 \
+     --print-config | grep -q '^tile = 32'"
+
+# --- 20 clients at once -------------------------------------------------------
+start_daemon || exit 1
+for w in 64 80 96 112; do
+    "$TESSERAD" render scenes/fig3.json --width $w --height 48 -o "$T_TMP/ref$w.exr" -q
+done
+pids=""
+for i in $(seq 1 20); do
+    w=$((64 + (i % 4) * 16))
+    "$TESSERA" submit scenes/fig3.json --width $w --height 48 -o "$T_TMP/c$i.exr" -q \
+        --label "client $i" 2>"$T_TMP/c$i.err" &
+    pids="$pids $!"
+done
+n=0
+for p in $pids; do wait "$p" && n=$((n + 1)); done
+check "20 concurrent submits all succeed" [ "$n" -eq 20 ]
+bad=0
+for i in $(seq 1 20); do
+    w=$((64 + (i % 4) * 16))
+    "$EXRCHECK" same "$T_TMP/c$i.exr" "$T_TMP/ref$w.exr" 2>/dev/null || bad=$((bad + 1))
+done
+check "each of the 20 images is bit-identical to its one-shot render" [ "$bad" -eq 0 ]
+check "list shows the 20 jobs done" sh -c \
+    "[ \$('$TESSERA' --json list | grep -c '\"state\":\"done\"') -eq 20 ]"
+stop_daemon
+
+# --- cancel, priorities, list and status (one worker: a clear order) --------
+D_SPOOL=$T_TMP/spool2
+start_daemon --threads 1 || exit 1
+# shellcheck disable=SC2086
+a=$("$TESSERA" submit $SLOW -o "$T_TMP/a.exr" -q --detach --label A)
+b=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/b.exr" -q --detach --label B)
+c=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/c.exr" -q --detach --label C)
+check "-q --detach prints job ids" sh -c "[ -n '$a' ] && [ -n '$b' ] && [ -n '$c' ] && [ '$a' != '$b' ]"
+st=$(jget "$c" state)
+check "a queued job reports queued ($st)" [ "$st" = queued ]
+check "priority change is accepted" "$TESSERA" priority "$c" 10
+check "status shows the new priority" sh -c "'$TESSERA' --json status $c | grep -q '\"priority\":10'"
+check "wait for C" "$TESSERA" wait "$c"
+check "wait for A" "$TESSERA" wait "$a"
+check "wait for B" "$TESSERA" wait "$b"
+fa=$(jget "$a" finished_ms); fb=$(jget "$b" finished_ms); fc=$(jget "$c" finished_ms)
+check "raised C finished before A (running) and B (queued before it)" \
+    sh -c "[ $fc -lt $fa ] && [ $fc -lt $fb ]"
+check "A finished before B (same priority: submission order)" [ "$fa" -lt "$fb" ]
+check "fetch A: bit-identical to the one-shot" sh -c \
+    "'$TESSERA' fetch $a -o '$T_TMP/af.exr' -q && '$EXRCHECK' same '$T_TMP/af.exr' '$T_TMP/slow-ref.exr'"
+
+# shellcheck disable=SC2086
+d=$("$TESSERA" submit $SLOW -o "$T_TMP/d.exr" -q --detach --label D)
+check "D started" wait_tiles "$d" 2
+check "cancel a running job" "$TESSERA" cancel "$d"
+check "status says cancelled" sh -c "[ \"\$('$TESSERA' --json status $d | python3 -c \
+    'import json,sys; print(json.load(sys.stdin)[\"state\"])')\" = cancelled ]"
+check_fails "wait on a cancelled job exits 2" 2 "cancel" "$TESSERA" wait "$d"
+check_fails "cancel it again: already cancelled" 65 "already cancelled" "$TESSERA" cancel "$d"
+check_fails "status of an unknown job" 66 "no job 999" "$TESSERA" status 999
+total=$("$TESSERA" --json list | wc -l)
+check "list shows all four jobs" [ "$total" -eq 4 ]
+check "list --state done shows three" sh -c \
+    "[ \$('$TESSERA' --json list --state done | wc -l) -eq 3 ]"
+
+# --- a client killed mid-stream, then fetch --------------------------------
+# shellcheck disable=SC2086
+submit_bg "$T_TMP/k.json" k $SLOW -o "$T_TMP/k.exr"
+kp=$SUB_PID
+check "killed client's job started" wait_tiles "$k" 3
+kill -9 $kp 2>/dev/null
+wait $kp 2>/dev/null
+check "no finished file from the killed client" sh -c "[ ! -e '$T_TMP/k.exr' ]"
+check "fetch after the client died: complete and bit-identical" sh -c \
+    "'$TESSERA' fetch $k -o '$T_TMP/kf.exr' -q && '$EXRCHECK' same '$T_TMP/kf.exr' '$T_TMP/slow-ref.exr'"
+check "fetch during rendering works too" sh -c \
+    "j=\$('$TESSERA' submit $SLOW -o '$T_TMP/x.exr' -q --detach) &&
+     '$TESSERA' fetch \$j -o '$T_TMP/xf.exr' -q && '$EXRCHECK' same '$T_TMP/xf.exr' '$T_TMP/slow-ref.exr'"
+stop_daemon
+check "SIGTERM: the daemon exits 0" [ "$D_STATUS" -eq 0 ]
+
+# --- SIGKILL and restart ----------------------------------------------------
+# log lines since the last restart
+log_mark() { D_MARK=$(wc -l <"$D_LOG"); }
+log_since() { tail -n +$((D_MARK + 1)) "$D_LOG"; }
+
+D_SPOOL=$T_TMP/spool3
+start_daemon --threads 1 || exit 1
+
+# just after accept: -q --detach returns once the job is durable
+j1=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/j1.exr" -q --detach)
+stop_daemon KILL
+log_mark
+start_daemon --threads 1 || exit 1
+st=$(jget "$j1" state)
+check "killed just after accept: the job is still there ($st)" [ -n "$st" ]
+check "... and completes" "$TESSERA" wait "$j1"
+check "... bit-identical" sh -c \
+    "'$TESSERA' fetch $j1 -o '$T_TMP/j1f.exr' -q && '$EXRCHECK' same '$T_TMP/j1f.exr' '$T_TMP/small-ref.exr'"
+
+# mid-tiles (one job running) and while queued (one waiting behind it)
+# shellcheck disable=SC2086
+j2=$("$TESSERA" submit $SLOW -o "$T_TMP/j2.exr" -q --detach)
+j3=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/j3.exr" -q --detach)
+check "j2 is part way" wait_tiles "$j2" 12
+check "j3 is queued behind it" sh -c "'$TESSERA' --json status $j3 | grep -q '\"state\":\"queued\"'"
+stop_daemon KILL
+log_mark
+start_daemon --threads 1 || exit 1
+check "killed mid-render: completes" "$TESSERA" wait "$j2"
+check "killed while queued: completes" "$TESSERA" wait "$j3"
+have=$(log_since | sed -n "s/.*job $j2 recovered: [a-z]*, \([0-9]*\) of \([0-9]*\) tiles.*/\1 \2/p")
+kept=${have% *}
+ntiles=${have#* }
+rendered=$(log_since | grep -c "job $j2: tile [0-9]* rendered")
+check "restart kept the finished tiles ($kept of $ntiles)" sh -c "[ -n '$kept' ] && [ '$kept' -ge 12 ]"
+check "only the missing tiles were rendered again ($rendered = $ntiles - $kept)" \
+    [ "$rendered" -eq $((ntiles - kept)) ]
+check "killed mid-render: bit-identical" sh -c \
+    "'$TESSERA' fetch $j2 -o '$T_TMP/j2f.exr' -q && '$EXRCHECK' same '$T_TMP/j2f.exr' '$T_TMP/slow-ref.exr'"
+check "killed while queued: bit-identical" sh -c \
+    "'$TESSERA' fetch $j3 -o '$T_TMP/j3f.exr' -q && '$EXRCHECK' same '$T_TMP/j3f.exr' '$T_TMP/small-ref.exr'"
+
+# a client streaming through the kill resumes on its own
+# shellcheck disable=SC2086
+submit_bg "$T_TMP/r.json" r $SLOW -o "$T_TMP/r.exr"
+rp=$SUB_PID
+wait_tiles "$r" 10
+stop_daemon KILL
+sleep 0.5
+D_LISTEN=$D_ADDR start_daemon --threads 1 || exit 1
+wait $rp
+check "a client streaming through a daemon kill finishes its file" [ $? -eq 0 ]
+check "... bit-identical" "$EXRCHECK" same "$T_TMP/r.exr" "$T_TMP/slow-ref.exr"
+stop_daemon
+
+# retention: a finished job goes away after its time
+D_SPOOL=$T_TMP/spool4
+start_daemon --retention 1 || exit 1
+j=$("$TESSERA" submit scenes/fig3.json --width 64 --height 48 -o "$T_TMP/ret.exr" -q --detach)
+"$TESSERA" wait "$j"
+sleep 3
+check_fails "past its retention the job is gone" 66 "no job" "$TESSERA" status "$j"
+check "... and so is its spool folder" sh -c "[ ! -d '$D_SPOOL/jobs/$j' ]"
+stop_daemon
+
+finish daemon

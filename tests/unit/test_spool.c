@@ -1,0 +1,193 @@
+/*
+ * test_spool.c -- the spool keeps what it promised: committed jobs come
+ * back with their metadata, ids never repeat, tiles survive with their
+ * bytes and ray counts, and a torn last record (a kill mid-append) is cut
+ * off without losing the tiles before it.
+ */
+#include <fcntl.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "daemon/log.h"
+#include "daemon/spool.h"
+#include "tests/test.h"
+
+static char dir[256];
+
+static void make_meta(spool_meta *m, uint64_t id)
+{
+    memset(m, 0, sizeof *m);
+    m->id = id;
+    m->state = PROTO_JOB_QUEUED;
+    m->priority = -3;
+    snprintf(m->label, sizeof m->label, "label with \"quotes\" and ünïcode");
+    snprintf(m->scene_name, sizeof m->scene_name, "fig3.json");
+    snprintf(m->owner, sizeof m->owner, "uid:1000");
+    m->client_token = 0x1234567890abcdefull;
+    m->submitted_ms = 1765000000123;
+    m->info = (exrio_info){100, 37, 32, 32, EXRIO_HALF, EXRIO_COMP_RLE};
+    m->ov_width = 100;
+    m->ov_depth = -1;
+    m->spp = 4;
+    m->depth = 3;
+    m->scene_size = 5;
+    m->nattach = 1;
+    snprintf(m->attach_name[0], sizeof m->attach_name[0], "mesh.tmsh");
+    m->attach_size[0] = 3;
+}
+
+static int write_upload(spool *sp, char *path, size_t len)
+{
+    char err[256];
+    int fd = spool_upload_create(sp, path, len, err, sizeof err);
+    if (fd < 0)
+        return -1;
+    int rc = write(fd, "{}\n  abc", 8) == 8 ? 0 : -1;
+    close(fd);
+    return rc;
+}
+
+static int nseen;
+static spool_meta seen;
+
+static void on_job(void *ctx, const spool_meta *m)
+{
+    nseen++;
+    seen = *m;
+}
+
+TEST(commit_and_scan)
+{
+    char err[512], up[4096];
+    spool *sp = spool_open(dir, err, sizeof err);
+    CHECK(sp);
+    if (!sp)
+        return;
+    uint64_t a = spool_next_id(sp, err, sizeof err);
+    uint64_t b = spool_next_id(sp, err, sizeof err);
+    CHECK(a >= 1 && b == a + 1);
+    spool_meta m;
+    make_meta(&m, b);
+    CHECK(write_upload(sp, up, sizeof up) == 0);
+    CHECK(spool_commit_job(sp, &m, up, err, sizeof err) == 0);
+    CHECK(access(up, F_OK) != 0);      /* moved into the job */
+    spool_close(sp);
+
+    /* a new process: the job and the id counter are still there */
+    sp = spool_open(dir, err, sizeof err);
+    CHECK(sp);
+    if (!sp)
+        return;
+    nseen = 0;
+    CHECK(spool_scan(sp, on_job, NULL, err, sizeof err) == 0);
+    CHECK(nseen == 1);
+    CHECK(seen.id == b);
+    CHECK(seen.priority == -3);
+    CHECK(!strcmp(seen.label, m.label));
+    CHECK(seen.client_token == m.client_token);
+    CHECK(seen.submitted_ms == m.submitted_ms);
+    CHECK(seen.info.width == 100 && seen.info.height == 37 && seen.info.tile_w == 32);
+    CHECK(seen.ov_depth == -1 && seen.spp == 4);
+    CHECK(seen.nattach == 1 && seen.attach_size[0] == 3);
+    CHECK(!strcmp(seen.attach_name[0], "mesh.tmsh"));
+    CHECK(spool_next_id(sp, err, sizeof err) == b + 1);
+
+    /* state changes are durable too */
+    seen.state = PROTO_JOB_DONE;
+    snprintf(seen.message, sizeof seen.message, "all good");
+    CHECK(spool_write_meta(sp, &seen, err, sizeof err) == 0);
+    nseen = 0;
+    spool_scan(sp, on_job, NULL, err, sizeof err);
+    CHECK(nseen == 1 && seen.state == PROTO_JOB_DONE);
+    CHECK(!strcmp(seen.message, "all good"));
+
+    CHECK(spool_remove_job(sp, b) == 0);
+    nseen = 0;
+    spool_scan(sp, on_job, NULL, err, sizeof err);
+    CHECK(nseen == 0);
+    spool_close(sp);
+}
+
+TEST(tiles_survive_and_torn_tail_is_cut)
+{
+    char err[512], up[4096], path[600];
+    spool *sp = spool_open(dir, err, sizeof err);
+    CHECK(sp);
+    if (!sp)
+        return;
+    spool_meta m;
+    make_meta(&m, spool_next_id(sp, err, sizeof err));
+    CHECK(write_upload(sp, up, sizeof up) == 0);
+    CHECK(spool_commit_job(sp, &m, up, err, sizeof err) == 0);
+
+    uint64_t rays;
+    spool_tiles *t = spool_tiles_open(sp, m.id, 8, &rays, err, sizeof err);
+    CHECK(t && rays == 0);
+    if (!t)
+        return;
+    uint8_t chunk[300];
+    for (int i = 0; i < 300; i++)
+        chunk[i] = (uint8_t)(i * 7);
+    CHECK(spool_tiles_append(t, 3, 1000, chunk, 300, err, sizeof err) == 0);
+    CHECK(spool_tiles_append(t, 0, 20, chunk, 10, err, sizeof err) == 0);
+    CHECK(spool_tiles_append(t, 3, 5, chunk, 1, err, sizeof err) == 0); /* kept once */
+    CHECK(spool_tiles_count(t) == 2);
+    spool_tiles_close(t);
+
+    /* a kill in the middle of the next record: half a header, or a whole
+     * header and part of its chunk */
+    snprintf(path, sizeof path, "%s/jobs/%llu/tiles", dir, (unsigned long long)m.id);
+    struct stat st;
+    stat(path, &st);
+    off_t good = st.st_size;
+    for (int variant = 0; variant < 2; variant++) {
+        int fd = open(path, O_WRONLY | O_APPEND);
+        uint8_t junk[64] = {'T', 'T', 'I', 'L', 5, 0, 0, 0, 200, 0, 0, 0};
+        CHECK(write(fd, junk, variant ? 40 : 12) > 0);
+        close(fd);
+        t = spool_tiles_open(sp, m.id, 8, &rays, err, sizeof err);
+        CHECK(t);
+        if (!t)
+            return;
+        CHECK(spool_tiles_count(t) == 2);
+        CHECK(rays == 1020);
+        CHECK(!spool_tiles_has(t, 5));
+        stat(path, &st);
+        CHECK(st.st_size == good);
+        uint8_t back[300];
+        CHECK(spool_tiles_read(t, 3, back, sizeof back) == 300);
+        CHECK(memcmp(back, chunk, 300) == 0);
+        CHECK(spool_tiles_len(t, 0) == 10);
+        spool_tiles_close(t);
+    }
+
+    /* a flipped byte inside a chunk: the CRC refuses it and what follows */
+    int fd = open(path, O_RDWR);
+    uint8_t b;
+    CHECK(pread(fd, &b, 1, 32 + 100) == 1);
+    b ^= 0xff;
+    CHECK(pwrite(fd, &b, 1, 32 + 100) == 1);
+    close(fd);
+    t = spool_tiles_open(sp, m.id, 8, &rays, err, sizeof err);
+    CHECK(t && spool_tiles_count(t) == 0);
+    spool_tiles_close(t);
+    spool_close(sp);
+}
+
+int main(void)
+{
+    snprintf(dir, sizeof dir, "/tmp/tessera-spool-test.XXXXXX");
+    if (!mkdtemp(dir))
+        return 2;
+    log_init(LOG_LEVEL_ERROR, 0);
+    RUN(commit_and_scan);
+    RUN(tiles_survive_and_torn_tail_is_cut);
+    char cmd[300];
+    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
+    if (system(cmd) != 0)
+        fprintf(stderr, "could not remove %s\n", dir);
+    return test_summary("test_spool");
+}
