@@ -44,6 +44,7 @@ struct job {
     double run_start;           /* monotonic seconds this run began, or 0 */
     uint64_t run_elapsed_base;  /* m.elapsed_ms when this run began */
     uint32_t run_tiles;         /* tiles rendered in this run */
+    atomic_int abort;           /* cancelled or stopping: drop tiles now */
     pthread_mutex_t meta_lock;  /* orders meta.json writes */
     struct job *next;           /* table, in id order */
 };
@@ -63,7 +64,8 @@ static struct {
     pthread_t *workers;
     int nworkers, busy;
     pthread_t intake_thread;
-    uint64_t tiles_rendered;
+    uint64_t tiles_rendered, rays;
+    int paused, draining;
 } J = {
     .lock = PTHREAD_MUTEX_INITIALIZER,
     .work = PTHREAD_COND_INITIALIZER,
@@ -271,9 +273,16 @@ static enum work_kind pick(job **out, uint32_t *tile)
     enum work_kind kind = WORK_NONE;
     uint32_t best_tile = 0;
 
+    if (J.paused) {
+        *out = NULL;
+        *tile = 0;
+        return WORK_NONE;
+    }
     for (job *j = J.head; j; j = j->next) {
         if (!active(j))
             continue;
+        if (J.draining && j->m.state == PROTO_JOB_QUEUED && !j->scene)
+            continue;   /* draining: nothing new starts */
         if (best && (j->m.priority < best->m.priority ||
                      (j->m.priority == best->m.priority && j->m.id > best->m.id)))
             continue;
@@ -296,6 +305,32 @@ static enum work_kind pick(job **out, uint32_t *tile)
     *out = best;
     *tile = best_tile;
     return kind;
+}
+
+/* Starts j's run clock once it has a scene and a worker; a queued job
+ * becomes running. Called with J.lock held; returns 1 when the metadata
+ * changed and must be saved (after unlocking). */
+static int begin_run(job *j)
+{
+    int changed = 0;
+    if (j->run_start == 0) {
+        j->cursor = 0;
+        j->run_start = mono();
+        j->run_elapsed_base = j->m.elapsed_ms;
+        j->run_tiles = 0;
+    }
+    if (j->m.state == PROTO_JOB_QUEUED) {
+        j->m.state = PROTO_JOB_RUNNING;
+        if (!j->m.started_ms)
+            j->m.started_ms = jobs_now_ms();
+        changed = 1;
+        log_info("job %" PRIu64 " started: %s, %dx%d, %u spp, %u of %u tiles "
+                 "to render", j->m.id, j->m.scene_name, j->m.info.width,
+                 j->m.info.height, j->m.spp,
+                 j->ntiles - spool_tiles_count(j->tiles), j->ntiles);
+        push_changed(j);
+    }
+    return changed;
 }
 
 /* Attachment lookup inside a mapped upload. */
@@ -416,20 +451,7 @@ static void *worker_main(void *arg)
                 rt_scene_free(s);   /* cancelled while loading */
             } else {
                 j->scene = s;
-                j->cursor = 0;
-                j->run_start = mono();
-                j->run_elapsed_base = j->m.elapsed_ms;
-                j->run_tiles = 0;
-                if (j->m.state == PROTO_JOB_QUEUED) {
-                    j->m.state = PROTO_JOB_RUNNING;
-                    if (!j->m.started_ms)
-                        j->m.started_ms = jobs_now_ms();
-                    save = 1;
-                    log_info("job %" PRIu64 " started: %s, %dx%d, %u spp, "
-                             "%u of %u tiles to render", j->m.id, j->m.scene_name,
-                             j->m.info.width, j->m.info.height, j->m.spp,
-                             j->ntiles - spool_tiles_count(j->tiles), j->ntiles);
-                }
+                save = begin_run(j);
                 push_changed(j);
                 pthread_cond_broadcast(&J.work);
             }
@@ -443,12 +465,16 @@ static void *worker_main(void *arg)
             continue;
         }
 
-        /* WORK_TILE: the scene stays while ninflight > 0 */
+        /* WORK_TILE: the scene stays while ninflight > 0; a job whose
+         * scene intake built starts with its first tile */
+        int started = begin_run(j);
         j->inflight[t] = 1;
         j->ninflight++;
         rt_scene *scene = j->scene;
         exrio_info info = j->m.info;
         pthread_mutex_unlock(&J.lock);
+        if (started)
+            save_meta(j);
 
         int x0, y0, w, h, rc = 0;
         int tx = (int)t % exrio_tiles_x(&info), ty = (int)t / exrio_tiles_x(&info);
@@ -474,15 +500,18 @@ static void *worker_main(void *arg)
         rt_stats st = {0};
         const uint8_t *chunk = NULL;
         size_t clen = 0;
+        int aborted = 0;
         if (rc == 0) {
-            rt_render_tile(scene, x0, y0, w, h, buf, &st);
-            rc = exrio_encode_tile(enc, tx, ty, buf, &chunk, &clen, err, sizeof err);
+            aborted = rt_render_tile(scene, x0, y0, w, h, buf, &st, &j->abort) < 0;
+            if (!aborted)
+                rc = exrio_encode_tile(enc, tx, ty, buf, &chunk, &clen, err,
+                                       sizeof err);
         }
         uint64_t rays = st.camera + st.shadow + st.reflection + st.refraction;
         /* a cancelled job's tile is dropped; a finished one is kept */
         int keep;
         pthread_mutex_lock(&J.lock);
-        keep = active(j);
+        keep = active(j) && !aborted;
         pthread_mutex_unlock(&J.lock);
         if (rc == 0 && keep)
             rc = spool_tiles_append(j->tiles, t, rays, chunk, (uint32_t)clen,
@@ -502,6 +531,7 @@ static void *worker_main(void *arg)
             j->m.rays += rays;
             j->run_tiles++;
             J.tiles_rendered++;
+            J.rays += rays;
             if (active(j) && spool_tiles_count(j->tiles) == j->ntiles) {
                 finish(j, PROTO_JOB_DONE, NULL);
                 save = done = 1;
@@ -592,27 +622,31 @@ static void intake_one(jobs_submission *s)
         reject(s, PROTO_E_INTERNAL, err);
         return;
     }
+    /* built in full, Embree BVH included: a job that runs at once then
+     * starts rendering the moment it is acknowledged */
     upload_map u = {m, base, size};
     rt_overrides ov = meta_overrides(m);
-    rt_frame fr;
+    rt_scene *built = NULL;
     rt_error rerr;
-    int rc = rt_scene_check((const char *)base, m->scene_size, m->scene_name,
-                            resolve_upload, &u, &ov, &fr, &rerr);
+    int rc = rt_scene_load((const char *)base, m->scene_size, m->scene_name,
+                           resolve_upload, &u, &ov, &built, NULL, &rerr);
     munmap(base, size);
     if (rc < 0) {
         reject(s, PROTO_E_BAD_SCENE, rerr.msg);
         return;
     }
-    m->info.width = fr.width;
-    m->info.height = fr.height;
-    m->spp = (uint32_t)fr.spp;
-    m->depth = (uint32_t)fr.depth;
+    m->info.width = rt_scene_width(built);
+    m->info.height = rt_scene_height(built);
+    m->spp = (uint32_t)rt_scene_spp(built);
+    m->depth = (uint32_t)rt_scene_depth(built);
     if (exrio_info_check(&m->info, err, sizeof err) < 0) {
+        rt_scene_free(built);
         reject(s, PROTO_E_BAD_REQUEST, err);
         return;
     }
     m->id = spool_next_id(J.sp, err, sizeof err);
     if (!m->id) {
+        rt_scene_free(built);
         reject(s, PROTO_E_INTERNAL, err);
         return;
     }
@@ -620,6 +654,7 @@ static void intake_one(jobs_submission *s)
     m->submitted_ms = jobs_now_ms();
     if (spool_commit_job(J.sp, m, s->upload_path, err, sizeof err) < 0) {
         log_warnx("job %" PRIu64 ": cannot spool it: %s", m->id, err);
+        rt_scene_free(built);
         reject(s, PROTO_E_INTERNAL, err);
         return;
     }
@@ -627,13 +662,27 @@ static void intake_one(jobs_submission *s)
     if (!j) {
         /* durable but not loadable now: it comes back at the next start */
         log_warnx("job %" PRIu64 ": %s", m->id, err);
+        rt_scene_free(built);
         reject(s, PROTO_E_INTERNAL, err);
         return;
     }
     pthread_mutex_lock(&J.lock);
     insert(j);
+    /* keep the built scene only for a job that a worker takes now; the
+     * others build theirs when their turn comes (memory for queued jobs) */
+    uint32_t ahead = 0;
+    for (job *q = J.head; q; q = q->next)
+        if (q != j && active(q) &&
+            (q->m.priority > j->m.priority ||
+             (q->m.priority == j->m.priority && q->m.id < j->m.id)))
+            ahead++;
+    if (ahead < (uint32_t)J.nworkers && !J.draining) {
+        j->scene = built;
+        built = NULL;
+    }
     pthread_cond_broadcast(&J.work);
     pthread_mutex_unlock(&J.lock);
+    rt_scene_free(built);
     log_info("job %" PRIu64 " accepted: %s from %s, %dx%d, %u spp, priority %d%s%s",
              m->id, m->scene_name[0] ? m->scene_name : "(unnamed scene)", m->owner,
              m->info.width, m->info.height, m->spp, m->priority,
@@ -770,6 +819,8 @@ void jobs_stop(void)
 {
     pthread_mutex_lock(&J.lock);
     J.stopping = 1;
+    for (job *j = J.head; j; j = j->next)
+        atomic_store(&j->abort, 1);     /* a long tile must not delay the stop */
     pthread_cond_broadcast(&J.work);
     pthread_cond_broadcast(&J.intake_cv);
     pthread_mutex_unlock(&J.lock);
@@ -947,6 +998,7 @@ int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
     if (!j)
         return -1;
     finish(j, PROTO_JOB_CANCELLED, why);
+    atomic_store(&j->abort, 1);     /* tiles being rendered stop at once */
     rt_scene *drop = NULL;
     if (j->ninflight == 0 && !j->loading) {
         drop = j->scene;
@@ -1051,5 +1103,38 @@ void jobs_counts_get(jobs_counts *c)
     c->workers = (uint32_t)J.nworkers;
     c->busy = (uint32_t)J.busy;
     c->tiles_rendered = J.tiles_rendered;
+    c->rays = J.rays;
+    c->paused = J.paused;
+    c->draining = J.draining;
+    job *first = NULL;
+    for (job *j = J.head; j; j = j->next)
+        if (j->m.state == PROTO_JOB_RUNNING &&
+            (!first || j->m.priority > first->m.priority))
+            first = j;
+    if (first) {
+        c->running_job = first->m.id;
+        c->running_permille = (uint32_t)(1000ull * spool_tiles_count(first->tiles) /
+                                         first->ntiles);
+    }
+    pthread_mutex_unlock(&J.lock);
+}
+
+void jobs_set_paused(int on)
+{
+    pthread_mutex_lock(&J.lock);
+    if (J.paused != !!on)
+        log_info("queue %s", on ? "paused" : "resumed");
+    J.paused = !!on;
+    pthread_cond_broadcast(&J.work);
+    pthread_mutex_unlock(&J.lock);
+}
+
+void jobs_set_draining(int on)
+{
+    pthread_mutex_lock(&J.lock);
+    if (J.draining != !!on)
+        log_info("queue %s", on ? "draining: no new job starts" : "no longer draining");
+    J.draining = !!on;
+    pthread_cond_broadcast(&J.work);
     pthread_mutex_unlock(&J.lock);
 }

@@ -69,8 +69,9 @@ typedef struct jobs_config {
 int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, char *err,
                size_t errlen);
 
-/* Stops the threads: workers finish the tile they are on (it is kept),
- * nothing new starts. Then frees the table. */
+/* Stops the threads: a tile being rendered is abandoned within a pixel row
+ * (it is rendered again at the next start), nothing new starts. Then
+ * frees the table. */
 void jobs_stop(void);
 
 /* Settings that a reload may change. */
@@ -122,11 +123,20 @@ int64_t jobs_tile_read(job *j, uint32_t i, uint8_t *buf, size_t cap);
 /* Removes finished jobs past their retention; returns how many. */
 int jobs_expire(int64_t now_ms);
 
-/* Counters for status displays. */
+/* Queue control. Paused: workers take no new tile (those being rendered
+ * finish). Draining: no queued job starts; running ones go on to the end. */
+void jobs_set_paused(int on);
+void jobs_set_draining(int on);
+
+/* Counters for status displays, one consistent snapshot. */
 typedef struct jobs_counts {
     uint32_t queued, running, done, failed, cancelled;
     uint32_t workers, busy;
-    uint64_t tiles_rendered;
+    uint64_t tiles_rendered;    /* by this process */
+    uint64_t rays;              /* traced by this process */
+    int paused, draining;
+    uint64_t running_job;       /* the running job first in run order, or 0 */
+    uint32_t running_permille;  /* its progress, 0..1000 */
 } jobs_counts;
 void jobs_counts_get(jobs_counts *c);
 

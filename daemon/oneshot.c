@@ -110,10 +110,8 @@ static int resolve_file(void *ctx, const char *name, const void **data,
         snprintf(err->msg, sizeof err->msg, "%s: too many mesh files", name);
         return -1;
     }
-    if (name[0] == '/')
-        snprintf(path, sizeof path, "%s", name);
-    else
-        snprintf(path, sizeof path, "%s/%s", fr->dir, name);
+    /* the parser only hands out relative names without ".." */
+    snprintf(path, sizeof path, "%s/%s", fr->dir, name);
     char *b = slurp(path, RT_MAX_MESH_BYTES, size, err->msg, sizeof err->msg);
     if (!b)
         return -1;
@@ -192,7 +190,7 @@ static void *worker(void *arg)
 
         exrio_tile_rect(&os->info, tx, ty, &x0, &y0, &w, &h);
         double t0 = now();
-        rt_render_tile(os->scene, x0, y0, w, h, buf, &st);
+        rt_render_tile(os->scene, x0, y0, w, h, buf, &st, NULL);
         double t1 = now();
         int rc = exrio_encode_tile(enc, tx, ty, buf, &chunk, &clen, err, sizeof err);
         es += now() - t1;

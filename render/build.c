@@ -154,24 +154,6 @@ fail:
     return -1;
 }
 
-int rt_scene_check(const char *json, size_t len, const char *name,
-                   rt_resolve_fn resolve, void *resolve_ctx,
-                   const rt_overrides *ov, rt_frame *frame, rt_error *err)
-{
-    rt_desc d;
-    err->msg[0] = '\0';
-    memset(&d, 0, sizeof d);
-    if (scene_parse(json, len, name, resolve, resolve_ctx, ov, &d, err) < 0)
-        return -1;
-    frame->width = d.width;
-    frame->height = d.height;
-    frame->spp = d.spp;
-    frame->depth = d.depth;
-    frame->triangles = d.ntriangles;
-    scene_desc_free(&d);
-    return 0;
-}
-
 void rt_scene_free(rt_scene *s)
 {
     if (!s)

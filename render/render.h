@@ -14,6 +14,7 @@
 #ifndef RT_RENDER_H
 #define RT_RENDER_H
 
+#include <stdatomic.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -64,20 +65,6 @@ int rt_scene_load(const char *json, size_t len, const char *name,
                   const rt_overrides *ov, rt_scene **out,
                   rt_load_times *times, rt_error *err);
 
-/*
- * Parses and validates like rt_scene_load, without building anything: for
- * checking a submission before accepting it. On success stores the frame
- * the scene would render (after overrides) and returns 0.
- */
-typedef struct rt_frame {
-    int width, height, spp, depth;
-    uint64_t triangles;
-} rt_frame;
-
-int rt_scene_check(const char *json, size_t len, const char *name,
-                   rt_resolve_fn resolve, void *resolve_ctx,
-                   const rt_overrides *ov, rt_frame *frame, rt_error *err);
-
 /* Frees a scene; NULL is a no-op. No thread may be rendering it. */
 void rt_scene_free(rt_scene *s);
 
@@ -93,10 +80,12 @@ uint64_t rt_scene_triangles(const rt_scene *s);
  * row 0 at the top) into `rgba`, w*h*4 floats, row-major, linear RGB and
  * alpha. The rectangle must lie inside the frame. Adds the rays traced to
  * *stats (may be NULL). Thread-safe; sets flush-to-zero in the calling
- * thread.
+ * thread. When `cancel` is not NULL it is read before every row: once it
+ * is non-zero the call stops and returns -1 (rgba is then incomplete);
+ * otherwise it returns 0.
  */
-void rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
-                    float *rgba, rt_stats *stats);
+int rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
+                   float *rgba, rt_stats *stats, const atomic_int *cancel);
 
 /* Traces a single ray from `org` along unit `dir` with `depth` bounces left
  * and stores linear RGB in rgb[3]. For tests and tools. */

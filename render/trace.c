@@ -235,9 +235,10 @@ void rt_trace(const rt_scene *s, const float org[3], const float dir[3],
     rgb[2] = c.z;
 }
 
-void rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
-                    float *rgba, rt_stats *stats)
+int rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
+                   float *rgba, rt_stats *stats, const atomic_int *cancel)
 {
+    int rc = 0;
     rt_stats st = {0};
     int n = s->d.spp;
     float xy[2 * RT_SPP_STACK];
@@ -248,6 +249,10 @@ void rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
     _MM_SET_DENORMALS_ZERO_MODE(_MM_DENORMALS_ZERO_ON);
 
     for (int y = 0; y < h; y++) {
+        if (cancel && atomic_load_explicit(cancel, memory_order_relaxed)) {
+            rc = -1;
+            break;
+        }
         for (int x = 0; x < w; x++) {
             int px = x0 + x, py = y0 + y;
             rt_rng rng;
@@ -281,4 +286,5 @@ void rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
         stats->reflection += st.reflection;
         stats->refraction += st.refraction;
     }
+    return rc;
 }

@@ -195,6 +195,29 @@ check "a client streaming through a daemon kill finishes its file" [ $? -eq 0 ]
 check "... bit-identical" "$EXRCHECK" same "$T_TMP/r.exr" "$T_TMP/slow-ref.exr"
 stop_daemon
 
+# SIGTERM in the middle of a very long tile: the daemon stops at once
+# (the tile is dropped and rendered again later), the job stays
+D_SPOOL=$T_TMP/spool5
+start_daemon --threads 1 || exit 1
+h=$("$TESSERA" submit scenes/spheres.json --spp 4096 --tile 512 -q --detach)
+_i=0
+while [ "$(jget "$h" state)" != running ] && [ $_i -lt 200 ]; do sleep 0.05; _i=$((_i + 1)); done
+sleep 0.3
+( sleep 10; kill -9 "$D_PID" 2>/dev/null ) &
+watchdog=$!
+stop_daemon
+kill $watchdog 2>/dev/null
+check "SIGTERM during a long tile: a clean exit, not the 10 s watchdog" [ "$D_STATUS" -eq 0 ]
+start_daemon --threads 1 || exit 1
+st=$(jget "$h" state)
+check "the interrupted job is still there ($st)" sh -c "[ '$st' = queued ] || [ '$st' = running ]"
+check "cancelling a job in a long tile is immediate too" "$TESSERA" cancel "$h"
+( sleep 10; kill -9 "$D_PID" 2>/dev/null ) &
+watchdog=$!
+stop_daemon
+kill $watchdog 2>/dev/null
+check "... and the daemon stops cleanly after it" [ "$D_STATUS" -eq 0 ]
+
 # retention: a finished job goes away after its time
 D_SPOOL=$T_TMP/spool4
 start_daemon --retention 1 || exit 1

@@ -181,7 +181,7 @@ TEST(diffuse_sphere_centre_pixel)
         return;
     float px[9 * 4];
     rt_stats st = {0};
-    rt_render_tile(s, 0, 0, 3, 3, px, &st);
+    rt_render_tile(s, 0, 0, 3, 3, px, &st, NULL);
     const float *c = px + 4 * 4;
     CHECK_NEAR(c[0], 0.5 * 1.00 * 100 / 16, 1e-4);
     CHECK_NEAR(c[1], 0.5 * 0.50 * 100 / 16, 1e-4);
@@ -264,7 +264,7 @@ static int acne_pixels(double k)
     if (!s)
         return -1;
     float px[48 * 48 * 4];
-    rt_render_tile(s, 0, 0, 48, 48, px, NULL);
+    rt_render_tile(s, 0, 0, 48, 48, px, NULL, NULL);
     int bad = 0;
     for (int i = 0; i < 48 * 48; i++)
         if (px[4 * i] <= 0.0f && px[4 * i + 2] <= 0.0f)
