@@ -12,6 +12,9 @@ CC      := gcc
 endif
 PREFIX  ?= /usr/local
 DESTDIR ?=
+SYSCONFDIR ?= /etc
+UNITDIR ?= $(PREFIX)/lib/systemd/system
+MANDIR  ?= $(PREFIX)/share/man
 
 ifeq ($(SAN),1)
 B       := build-san
@@ -33,13 +36,15 @@ LDFLAGS += $(SANFLAGS) -pthread
 
 LIBS_RENDER := -lembree3 -ljansson -lm
 LIBS_EXR    := -lOpenEXRCore-3_1 -lpng16 -lz -lm
+LIBS_SYSTEMD := -lsystemd
 
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/shapes.c render/build.c \
               render/trace.c render/camera.c
 EXRIO_SRC  := render/exrio.c render/preview.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
-              daemon/spool.c daemon/jobs.c daemon/server.c
+              daemon/spool.c daemon/jobs.c daemon/server.c \
+              daemon/modbus.c daemon/notify.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := $(sort $(wildcard client/*.c))
 TOOLS_SRC  := tools/mkmesh.c
@@ -67,7 +72,7 @@ $(B)/libexrio.a: $(EXRIO_OBJ)
 	rm -f $@; ar rcs $@ $^
 
 $(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
-	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR) $(LIBS_SYSTEMD) -lmodbus
 
 $(B)/tessera: $(CLIENT_OBJ) $(PROTO_OBJ) $(B)/libexrio.a
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)
@@ -103,20 +108,45 @@ demo: deps
 check: deps
 	$(MAKE) all
 	sh tests/run.sh build
+	$(MAKE) bench BENCH_QUICK=1
 	$(MAKE) check-san
 
 check-san:
 	$(MAKE) SAN=1 all
 	sh tests/run.sh build-san
 
-bench: deps
-	$(MAKE) all
-	sh bench/run.sh $(B)
+# bench/: the Embree probe and the mesh converter for POV-Ray
+$(B)/bench-probe: $(B)/bench/probe.o
+	$(CC) $(LDFLAGS) -o $@ $^ -lembree3 -ljansson -lm
+$(B)/bench-tmsh2pov: $(B)/bench/tmsh2pov.o
+	$(CC) $(LDFLAGS) -o $@ $^
 
+bench: deps
+	$(MAKE) all $(B)/bench-probe $(B)/bench-tmsh2pov
+	BENCH_QUICK=$(BENCH_QUICK) sh bench/run.sh $(B)
+
+# Units go to $(PREFIX)/lib/systemd/system (/usr/lib/... with PREFIX=/usr;
+# systemd also reads /usr/local/lib/systemd/system), with ExecStart= naming
+# $(PREFIX)/bin. The example config is not installed over an existing one.
 install: all
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(B)/tesserad $(DESTDIR)$(PREFIX)/bin/tesserad
 	install -m 755 $(B)/tessera $(DESTDIR)$(PREFIX)/bin/tessera
+	install -d $(DESTDIR)$(UNITDIR)
+	sed -e 's|/usr/bin/tesserad|$(PREFIX)/bin/tesserad|' \
+	    -e 's|/etc/tessera/|$(SYSCONFDIR)/tessera/|' \
+	    systemd/tesserad.service >$(DESTDIR)$(UNITDIR)/tesserad.service
+	chmod 644 $(DESTDIR)$(UNITDIR)/tesserad.service
+	install -m 644 systemd/tesserad.socket systemd/tesserad-unix.socket \
+	    systemd/tesserad-modbus.socket $(DESTDIR)$(UNITDIR)/
+	install -d $(DESTDIR)$(SYSCONFDIR)/tessera
+	if [ -e $(DESTDIR)$(SYSCONFDIR)/tessera/tesserad.conf ]; then \
+	    echo "install: keeping $(DESTDIR)$(SYSCONFDIR)/tessera/tesserad.conf"; \
+	else install -m 644 systemd/tesserad.conf \
+	    $(DESTDIR)$(SYSCONFDIR)/tessera/tesserad.conf; fi
+	install -d $(DESTDIR)$(MANDIR)/man1 $(DESTDIR)$(MANDIR)/man8
+	install -m 644 docs/tessera.1 $(DESTDIR)$(MANDIR)/man1/tessera.1
+	install -m 644 docs/tesserad.8 $(DESTDIR)$(MANDIR)/man8/tesserad.8
 
 clean:
 	rm -rf build build-san demo.exr demo.png

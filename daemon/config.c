@@ -58,6 +58,12 @@ static const key keys[] = {
      "LEVEL", "error, warn, info or debug"},
     {"tile", K_INT, OFF(tile), 0, RT_MIN_TILE, RT_MAX_TILE, "64",
      "N", "default tile side in pixels"},
+    {"modbus", K_STR, OFF(modbus), SZ(modbus), 0, 0, "",
+     "HOST:PORT", "Modbus TCP status server (\"\" for off; e.g. 127.0.0.1:1502)"},
+    {"modbus_writes", K_INT, OFF(modbus_writes), 0, 0, 1, "0",
+     "0|1", "allow Modbus writes (pause, resume, drain)"},
+    {"modbus_max_connections", K_INT, OFF(modbus_max_connections), 0, 1, 256, "16",
+     "N", "Modbus connections at most"},
 };
 
 #define NKEYS ((int)(sizeof keys / sizeof keys[0]))

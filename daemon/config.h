@@ -22,6 +22,9 @@ typedef struct config {
     int idle_timeout;           /* seconds */
     int log_level;              /* enum log_level */
     int tile;                   /* default tile side */
+    char modbus[256];           /* Modbus TCP HOST:PORT, "" for off */
+    int modbus_writes;          /* 1: coils/registers may be written */
+    int modbus_max_connections;
 } config;
 
 /* Fills c with the built-in defaults. */

@@ -45,7 +45,9 @@ static void usage(FILE *f)
 "'tesserad render --help' lists the one-shot options. Signals: SIGTERM or\n"
 "SIGINT stop the daemon (accepted jobs stay in the spool), SIGHUP reloads\n"
 "the config file. Exit status: 0 stopped cleanly, %d usage or config error,\n"
-"%d cannot listen, %d cannot use the spool.\n",
+"%d cannot listen, %d cannot use the spool.\n"
+"Under systemd (readiness, status, watchdog, socket activation of the fds\n"
+"named tcp, unix and modbus): see tesserad(8).\n",
             EX_USAGE, EX_UNAVAILABLE, EX_CANTCREAT);
 }
 

@@ -36,6 +36,8 @@
 #include "daemon/daemon.h"
 #include "daemon/jobs.h"
 #include "daemon/log.h"
+#include "daemon/modbus.h"
+#include "daemon/notify.h"
 #include "daemon/server.h"
 #include "proto/proto.h"
 #include "render/render.h"
@@ -92,6 +94,7 @@ static struct {
     server_reload_fn reload;
     int ep, wake_fd, sig_fd;
     int tcp_fd, unix_fd;
+    int modbus_fd;              /* passed by systemd, or -1 */
     conn *conns;
     int nconns;
     uint64_t next_conn_id;
@@ -286,6 +289,14 @@ static int stream_pump(conn *c, int k, int64_t now)
         if (send_msg(c, &m) < 0)
             return 0;
         s->info_sent = 1;
+        if (s->flags & PROTO_STREAM_PROGRESS) {     /* right away (5.4) */
+            fill_progress(&m, s->tag, &snap);
+            if (send_msg(c, &m) < 0)
+                return 0;
+            s->last_progress_ms = now;
+            s->last_progress_done = snap.info.tiles_done;
+            s->last_progress_state = snap.info.state;
+        }
     }
     int drained = 1;    /* every finished tile is out (or queued) */
     if (s->flags & PROTO_STREAM_TILES) {
@@ -998,6 +1009,7 @@ static void on_jobs_events(void)
         free(e);
         e = next;
     }
+    notify_jobs_changed(now);
 }
 
 /* --- timers ------------------------------------------------------------- */
@@ -1140,18 +1152,23 @@ static void do_reload(void)
 {
     char err[512];
     config n;
+    notify_reloading();
     if (!S.reload) {
         log_info("reload: nothing to re-read");
+        notify_reloaded(NULL);
         return;
     }
     if (S.reload(&n, err, sizeof err) < 0) {
         log_warnx("reload failed, keeping the running configuration: %s", err);
+        notify_reloaded(err);
         return;
     }
     if (strcmp(n.listen, S.cfg.listen) || strcmp(n.socket_path, S.cfg.socket_path) ||
-        strcmp(n.spool, S.cfg.spool) || n.threads != S.cfg.threads)
-        log_warnx("reload: listen, socket, spool and threads change only at a "
-                  "restart; keeping the running ones");
+        strcmp(n.spool, S.cfg.spool) || n.threads != S.cfg.threads ||
+        strcmp(n.modbus, S.cfg.modbus))
+        log_warnx("reload: listen, socket, spool, threads and modbus change "
+                  "only at a restart; keeping the running ones");
+    snprintf(n.modbus, sizeof n.modbus, "%s", S.cfg.modbus);
     snprintf(n.listen, sizeof n.listen, "%s", S.cfg.listen);
     snprintf(n.socket_path, sizeof n.socket_path, "%s", S.cfg.socket_path);
     snprintf(n.spool, sizeof n.spool, "%s", S.cfg.spool);
@@ -1160,7 +1177,9 @@ static void do_reload(void)
     log_set_level((enum log_level)n.log_level);
     jobs_config jc = jobs_cfg_of(&n);
     jobs_reconfigure(&jc);
+    modbus_reconfigure(&n);
     log_info("configuration reloaded");
+    notify_reloaded(NULL);
 }
 
 int server_run(const config *cfg, server_reload_fn reload)
@@ -1171,7 +1190,8 @@ int server_run(const config *cfg, server_reload_fn reload)
     memset(&S, 0, sizeof S);
     S.cfg = *cfg;
     S.reload = reload;
-    S.tcp_fd = S.unix_fd = S.wake_fd = S.sig_fd = S.ep = -1;
+    S.tcp_fd = S.unix_fd = S.wake_fd = S.sig_fd = S.ep = S.modbus_fd = -1;
+    notify_init();
 
     S.tilebuf = malloc(PROTO_MAX_TILE_BYTES);
     if (!S.tilebuf)
@@ -1180,10 +1200,23 @@ int server_run(const config *cfg, server_reload_fn reload)
     if (!S.sp)
         fatalx(EX_CANTCREAT, "spool: %s", err);
     char bound[300] = "";
-    if (cfg->listen[0] &&
+    const char *unix_shown = cfg->socket_path;
+    config mcfg = *cfg;         /* what modbus_start binds */
+    notify_fds nf;
+    if (notify_listen_fds(&nf, err, sizeof err) < 0)
+        fatalx(EX_UNAVAILABLE, "%s", err);
+    if (nf.n > 0) {             /* systemd bound them: the config's addresses are unused */
+        S.tcp_fd = nf.tcp_fd;
+        S.unix_fd = nf.unix_fd;
+        S.modbus_fd = nf.modbus_fd;
+        snprintf(bound, sizeof bound, "%s", nf.tcp_fd >= 0 ? nf.tcp_addr : "");
+        unix_shown = nf.unix_fd >= 0 ? nf.unix_path : "";
+        mcfg.modbus[0] = '\0';
+    }
+    if (!nf.n && cfg->listen[0] &&
         (S.tcp_fd = listen_tcp(cfg->listen, bound, sizeof bound, err, sizeof err)) < 0)
         fatalx(EX_UNAVAILABLE, "%s", err);
-    if (cfg->socket_path[0] &&
+    if (!nf.n && cfg->socket_path[0] &&
         (S.unix_fd = listen_unix(cfg->socket_path, err, sizeof err)) < 0)
         fatalx(EX_UNAVAILABLE, "%s", err);
     if (S.tcp_fd < 0 && S.unix_fd < 0)
@@ -1203,8 +1236,11 @@ int server_run(const config *cfg, server_reload_fn reload)
         fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
 
     jobs_config jc = jobs_cfg_of(cfg);
+    notify_starting("recovering the spool");
     if (jobs_start(S.sp, &jc, S.wake_fd, err, sizeof err) < 0)
         fatalx(EX_SOFTWARE, "%s", err);
+    if (modbus_start(&mcfg, S.modbus_fd, err, sizeof err) < 0)
+        fatalx(EX_UNAVAILABLE, "%s", err);
 
     if ((S.tcp_fd >= 0 && ep_add(S.tcp_fd, &TAG_TCP) < 0) ||
         (S.unix_fd >= 0 && ep_add(S.unix_fd, &TAG_UNIX) < 0) ||
@@ -1213,12 +1249,13 @@ int server_run(const config *cfg, server_reload_fn reload)
 
     log_info("tesserad ready: %s%s%s%s, spool %s, %d workers",
              bound[0] ? "tcp " : "", bound,
-             cfg->socket_path[0] ? (bound[0] ? ", unix " : "unix ") : "",
-             cfg->socket_path, cfg->spool, jc.workers);
+             unix_shown[0] ? (bound[0] ? ", unix " : "unix ") : "",
+             unix_shown, cfg->spool, jc.workers);
     /* the one line scripts and tests wait for: where to connect */
     fprintf(stdout, "tesserad: listening%s%s%s%s\n", bound[0] ? " on " : "", bound,
-            cfg->socket_path[0] ? " and " : "", cfg->socket_path);
+            unix_shown[0] ? " and " : "", unix_shown);
     fflush(stdout);
+    notify_ready();
 
     int64_t last_tick = jobs_now_ms(), last_expire = 0;
     while (!S.stopping) {
@@ -1273,19 +1310,23 @@ int server_run(const config *cfg, server_reload_fn reload)
             jobs_expire(now);
             last_expire = now;
         }
+        notify_tick(now);
     }
 
     /* stop: tell clients, stop the workers (the tiles they finish are kept) */
+    notify_stopping();
     for (conn *c = S.conns, *cn; c; c = cn) {
         cn = c->next;
         send_error(c, 0, 0, PROTO_E_SHUTDOWN, "the server is stopping");
         flush_out(c);
         conn_close(c, "shutdown");
     }
+    modbus_stop();
     jobs_stop();
     if (S.unix_fd >= 0) {
         close(S.unix_fd);
-        unlink(cfg->socket_path);
+        if (!nf.n)              /* a socket unit's file stays for the next start */
+            unlink(cfg->socket_path);
     }
     if (S.tcp_fd >= 0)
         close(S.tcp_fd);

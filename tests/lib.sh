@@ -46,13 +46,14 @@ start_daemon() {
     D_SPOOL=${D_SPOOL:-$T_TMP/spool}
     D_SOCK=$T_TMP/tesserad.sock
     D_LOG=$T_TMP/tesserad.log
+    rm -f "$T_TMP/tesserad.out"     # not the previous daemon's line
     "$TESSERAD" --listen "${D_LISTEN:-127.0.0.1:0}" --socket "$D_SOCK" --spool "$D_SPOOL" \
         --log-level debug "$@" >"$T_TMP/tesserad.out" 2>>"$D_LOG" &
     D_PID=$!
     D_ADDR=
     _i=0
     while [ $_i -lt 100 ]; do
-        D_ADDR=$(sed -n 's/^tesserad: listening on \([^ ]*\).*/\1/p' "$T_TMP/tesserad.out")
+        D_ADDR=$(sed -n 's/^tesserad: listening on \([^ ]*\).*/\1/p' "$T_TMP/tesserad.out" 2>/dev/null)
         [ -n "$D_ADDR" ] && break
         kill -0 "$D_PID" 2>/dev/null || break
         sleep 0.05

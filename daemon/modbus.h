@@ -1,0 +1,45 @@
+/*
+ * modbus.h -- the Modbus TCP status interface for the lab's monitoring
+ * (modbus.c; register map in proto/MODBUS.md).
+ *
+ * It runs in its own thread with its own sockets: the render path and the
+ * job protocol never wait for it, and it only reads snapshots (jobs.h).
+ */
+#ifndef TESSERA_MODBUS_H
+#define TESSERA_MODBUS_H
+
+#include <stddef.h>
+
+#include "daemon/config.h"
+
+/* --- limits on a Modbus peer (it is unauthenticated) ----------------- */
+
+/* Connections at once whatever modbus_max_connections says (the config
+ * table's bound): the poll set and the connection slots are this big. */
+#define MODBUS_SRV_MAX_CONNECTIONS 256
+
+/* Largest Modbus TCP frame: the 7-byte MBAP header plus a 253-byte PDU
+ * (the MBAP length field, unit id + PDU, is therefore at most 254). */
+#define MODBUS_SRV_MAX_FRAME    260
+
+/* Seconds a connection may go without sending a complete request. A
+ * poller asks every few seconds; one that stops asking frees its slot. */
+#define MODBUS_SRV_IDLE_TIMEOUT_S 60
+
+/* Seconds from the first byte of a request to its last. Real clients send
+ * a request in one segment; this only bounds how long a trickling peer
+ * holds a slot with a partial frame. */
+#define MODBUS_SRV_FRAME_TIMEOUT_S 5
+
+/* Starts serving when cfg->modbus is set or listen_fd >= 0 (a socket passed
+ * by systemd, already listening; then cfg->modbus is not bound). Returns 0
+ * (also when Modbus is off), or -1 with err set. */
+int modbus_start(const config *cfg, int listen_fd, char *err, size_t errlen);
+
+/* Applies what a reload may change (writes enabled, connection cap). */
+void modbus_reconfigure(const config *cfg);
+
+/* Stops the thread and closes its sockets. Safe when not started. */
+void modbus_stop(void);
+
+#endif
