@@ -58,6 +58,21 @@ static int fail_embree(rt_error *err, const char *what)
     return -1;
 }
 
+/*
+ * Embree's BVH quality for d. A big mesh seen by few camera rays (a 1-spp
+ * preview of a million triangles) spends more time in a careful build than
+ * the better tree saves its rays: the fast Morton build wins there. The
+ * choice depends only on the scene and its overrides, so the one-shot and
+ * the daemon build the same tree for the same job.
+ */
+static enum RTCBuildQuality build_quality(const rt_desc *d)
+{
+    uint64_t camera_rays = (uint64_t)d->width * (uint64_t)d->height * (uint64_t)d->spp;
+    if (d->ntriangles > 200000 && camera_rays < 4 * d->ntriangles)
+        return RTC_BUILD_QUALITY_LOW;
+    return RTC_BUILD_QUALITY_MEDIUM;
+}
+
 /* Attaches object i of d to scn. Returns 0, or -1 with err filled. */
 static int attach_object(RTCScene scn, const rt_desc *d, uint32_t i,
                          rt_error *err)
@@ -134,7 +149,7 @@ int rt_scene_load(const char *json, size_t len, const char *name,
     /* Robust mode: rays passing exactly through shared edges and vertices
      * never slip between two triangles (no pinholes in closed meshes). */
     rtcSetSceneFlags(s->scn, RTC_SCENE_FLAG_ROBUST);
-    rtcSetSceneBuildQuality(s->scn, RTC_BUILD_QUALITY_MEDIUM);
+    rtcSetSceneBuildQuality(s->scn, build_quality(&s->d));
     for (uint32_t i = 0; i < s->d.nobjects; i++)
         if (attach_object(s->scn, &s->d, i, err) < 0)
             goto fail;

@@ -34,12 +34,14 @@
 #include "render/exrio.h"
 
 #include <assert.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
 #include <unistd.h>
+#include <immintrin.h>
 
 #include <openexr.h>
 
@@ -305,6 +307,101 @@ fail:
     return NULL;
 }
 
+/* --- packing float RGBA tiles into half chunks ---------------------------
+ *
+ * OpenEXRCore's generic packer converts one value at a time; for the
+ * common case (interleaved float RGBA in, half out) converting whole rows
+ * with F16C, where the CPU has it, takes the conversion from most of an
+ * RLE encode to a small part of it. Both paths round to nearest, ties to
+ * even, as the library does, so the bytes are the same. */
+
+/* float -> half, round to nearest even (the scalar path). */
+static uint16_t half_of(float f)
+{
+    uint32_t x;
+    memcpy(&x, &f, sizeof x);
+    uint32_t sign = (x >> 16) & 0x8000u, a = x & 0x7fffffffu;
+    if (a >= 0x7f800000u)                       /* inf, NaN (kept quiet) */
+        return (uint16_t)(sign | 0x7c00u | (a > 0x7f800000u ? 0x200u | (a >> 13) : 0));
+    if (a >= 0x477ff000u)                       /* rounds past 65504: inf */
+        return (uint16_t)(sign | 0x7c00u);
+    if (a < 0x38800000u) {                      /* half subnormal or zero */
+        if (a < 0x33000000u)
+            return (uint16_t)sign;
+        uint32_t e = a >> 23, m = (a & 0x7fffffu) | 0x800000u;
+        uint32_t shift = 126u - e;              /* 14 + (113 - e) - 1 + 1 */
+        uint32_t h = m >> shift, rem = m & ((1u << shift) - 1u);
+        uint32_t half = 1u << (shift - 1u);
+        if (rem > half || (rem == half && (h & 1u)))
+            h++;
+        return (uint16_t)(sign | h);
+    }
+    uint32_t h = ((a - 0x38000000u) >> 13);
+    uint32_t rem = a & 0x1fffu;
+    if (rem > 0x1000u || (rem == 0x1000u && (h & 1u)))
+        h++;
+    return (uint16_t)(sign | h);
+}
+
+__attribute__((target("avx,f16c")))
+static void halves_f16c(const float *src, uint16_t *dst, size_t n)
+{
+    size_t i = 0;
+    for (; i + 8 <= n; i += 8)
+        _mm_storeu_si128((__m128i *)(dst + i),
+                         _mm256_cvtps_ph(_mm256_loadu_ps(src + i),
+                                         _MM_FROUND_TO_NEAREST_INT));
+    for (; i < n; i++)
+        dst[i] = half_of(src[i]);
+}
+
+static void halves_scalar(const float *src, uint16_t *dst, size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        dst[i] = half_of(src[i]);
+}
+
+static void (*halves)(const float *, uint16_t *, size_t);
+static pthread_once_t halves_once = PTHREAD_ONCE_INIT;
+
+static void halves_pick(void)
+{
+    __builtin_cpu_init();
+    halves = __builtin_cpu_supports("avx") && __builtin_cpu_supports("f16c")
+             ? halves_f16c : halves_scalar;
+}
+
+/*
+ * convert_and_pack for a tile bound by bind_encode_channels to half output:
+ * per scanline, each channel in the file's order (A, B, G, R), w halves,
+ * little-endian -- the chunk layout OpenEXR defines.
+ */
+static exr_result_t pack_half_rgba(exr_encode_pipeline_t *pipe)
+{
+    uint16_t row[4 * RT_MAX_TILE];
+    int w = pipe->chunk.width;
+    const uint8_t *base = pipe->channels[0].encode_from_ptr;
+    uint16_t *dst = (uint16_t *)pipe->packed_buffer;
+
+    if (w > RT_MAX_TILE || pipe->channel_count != 4 || !dst)
+        return EXR_ERR_INVALID_ARGUMENT;
+    for (int c = 1; c < 4; c++)
+        if (pipe->channels[c].encode_from_ptr < base)
+            base = pipe->channels[c].encode_from_ptr;
+    for (int y = 0; y < pipe->chunk.height; y++) {
+        const float *src = (const float *)(base + (size_t)y *
+                                           (size_t)pipe->channels[0].user_line_stride);
+        halves(src, row, 4 * (size_t)w);
+        for (int c = 0; c < 4; c++) {
+            size_t off = (size_t)(pipe->channels[c].encode_from_ptr - base) / sizeof(float);
+            for (int x = 0; x < w; x++)
+                *dst++ = row[4 * (size_t)x + off];
+        }
+    }
+    pipe->packed_bytes = (uint64_t)((uint8_t *)dst - (uint8_t *)pipe->packed_buffer);
+    return EXR_ERR_SUCCESS;
+}
+
 /* Points the pipeline's channels at the interleaved float tile. */
 static int bind_encode_channels(exr_encode_pipeline_t *pipe, const float *rgba, int w)
 {
@@ -357,6 +454,10 @@ int exrio_encode_tile(exrio_encoder *enc, int tx, int ty, const float *rgba,
         rv = exr_encoding_choose_default_routines(enc->ctx, 0, pipe);
         if (rv != EXR_ERR_SUCCESS)
             goto lib_fail;
+        if (enc->info.pixel_type == EXRIO_HALF) {
+            pthread_once(&halves_once, halves_pick);
+            pipe->convert_and_pack_fn = pack_half_rgba;
+        }
     }
     /* No ordering to wait for and nothing to write: we only want the bytes. */
     pipe->yield_until_ready_fn = NULL;
