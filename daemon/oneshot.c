@@ -18,6 +18,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <fcntl.h>
+#include <sys/mman.h>
 #include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
@@ -93,12 +95,45 @@ fail:
 }
 
 /* Attachment resolver for local files: names are paths relative to the
- * scene's folder. Loaded blobs stay until the load ends. */
+ * scene's folder. Files are mapped, not copied (a big mesh is read once,
+ * by the parser); the mappings stay until the load ends. */
 typedef struct file_resolver {
     char dir[PATH_MAX];
-    char *blobs[64];
-    int nblobs;
+    void *maps[64];
+    size_t sizes[64];
+    int nmaps;
 } file_resolver;
+
+/* Maps path read-only; NULL with err set. Empty files are refused (the
+ * mesh format has a header). */
+static void *map_file(const char *path, size_t max, size_t *size, char *err,
+                      size_t errlen)
+{
+    int fd = open(path, O_RDONLY | O_CLOEXEC);
+    struct stat st;
+    void *p = NULL;
+
+    if (fd < 0) {
+        snprintf(err, errlen, "%.400s: %s", path, strerror(errno));
+        return NULL;
+    }
+    if (fstat(fd, &st) < 0 || !S_ISREG(st.st_mode)) {
+        snprintf(err, errlen, "%.400s: not a regular file", path);
+    } else if (st.st_size == 0 || (uint64_t)st.st_size > max) {
+        snprintf(err, errlen, "%.400s: %lld bytes, expected 1..%zu", path,
+                 (long long)st.st_size, max);
+    } else {
+        p = mmap(NULL, (size_t)st.st_size, PROT_READ, MAP_PRIVATE, fd, 0);
+        if (p == MAP_FAILED) {
+            snprintf(err, errlen, "%.400s: %s", path, strerror(errno));
+            p = NULL;
+        } else {
+            *size = (size_t)st.st_size;
+        }
+    }
+    close(fd);
+    return p;
+}
 
 static int resolve_file(void *ctx, const char *name, const void **data,
                         size_t *size, rt_error *err)
@@ -106,16 +141,17 @@ static int resolve_file(void *ctx, const char *name, const void **data,
     file_resolver *fr = ctx;
     char path[PATH_MAX * 2];
 
-    if (fr->nblobs == (int)(sizeof fr->blobs / sizeof fr->blobs[0])) {
+    if (fr->nmaps == (int)(sizeof fr->maps / sizeof fr->maps[0])) {
         snprintf(err->msg, sizeof err->msg, "%s: too many mesh files", name);
         return -1;
     }
     /* the parser only hands out relative names without ".." */
     snprintf(path, sizeof path, "%s/%s", fr->dir, name);
-    char *b = slurp(path, RT_MAX_MESH_BYTES, size, err->msg, sizeof err->msg);
+    void *b = map_file(path, RT_MAX_MESH_BYTES, size, err->msg, sizeof err->msg);
     if (!b)
         return -1;
-    fr->blobs[fr->nblobs++] = b;
+    fr->sizes[fr->nmaps] = *size;
+    fr->maps[fr->nmaps++] = b;
     *data = b;
     return 0;
 }
@@ -353,7 +389,7 @@ int oneshot_main(int argc, char **argv)
         fprintf(stderr, "tesserad render: %s\n", err);
         return EX_NOINPUT;
     }
-    file_resolver fr = {.nblobs = 0};
+    file_resolver fr = {.nmaps = 0};
     snprintf(fr.dir, sizeof fr.dir, "%s", scene_path);
     char *slash = strrchr(fr.dir, '/');
     if (slash)
@@ -367,8 +403,8 @@ int oneshot_main(int argc, char **argv)
     int lrc = rt_scene_load(json, len, scene_path, resolve_file, &fr, &ov,
                             &scene, &lt, &rerr);
     free(json);
-    for (int i = 0; i < fr.nblobs; i++)
-        free(fr.blobs[i]);
+    for (int i = 0; i < fr.nmaps; i++)
+        munmap(fr.maps[i], fr.sizes[i]);
     if (lrc < 0) {
         fprintf(stderr, "tesserad render: %s\n", rerr.msg);
         return EX_DATAERR;
