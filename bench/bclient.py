@@ -8,6 +8,7 @@ Used by bench/bench.py; standard library only.
 """
 
 import os
+import socket
 import struct
 import sys
 import threading
@@ -34,6 +35,11 @@ def submit(server, scene_path, width=0, height=0, spp=0, depth=-1, tile=0,
     out = dict(t0=time.monotonic(), accepted=None, first_tile=None,
                end=None, tiles=0, rays=0, state=None)
     conn = pc.Conn(server, timeout)
+    if conn.sock.family != socket.AF_UNIX:
+        # Without it Nagle holds back SUBMIT_END behind the unacknowledged
+        # DATA frame for a delayed ACK (~40 ms): a client artefact, not the
+        # daemon's time. (The tessera client does not wait like that.)
+        conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     try:
         conn.hello()
         tag = 2

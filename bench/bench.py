@@ -30,11 +30,13 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
+sys.dont_write_bytecode = True      # no __pycache__ in bench/ or tests/it/
 import bclient  # noqa: E402
 
 COMPRESSIONS = ['none', 'rle', 'zips', 'zip', 'piz', 'pxr24', 'b44', 'b44a']
@@ -67,7 +69,9 @@ class Bench:
         self.mkmesh = os.path.join(self.b, 'mkmesh')
         self.probe = os.path.join(self.b, 'bench-probe')
         self.tmsh2pov = os.path.join(self.b, 'bench-tmsh2pov')
-        self.povray = shutil.which('povray')
+        # BENCH_POVRAY=none runs without POV-Ray, as on a machine without it
+        pv = os.environ.get('BENCH_POVRAY')
+        self.povray = None if pv == 'none' else pv or shutil.which('povray')
         self.threads = os.cpu_count() or 1
         self.failures = []
         self.res = {'quick': self.quick}
@@ -77,15 +81,22 @@ class Bench:
     def log(self, msg):
         print('bench: ' + msg, file=sys.stderr, flush=True)
 
-    def spawn(self, cmd, cwd=None, logname='run'):
+    def spawn(self, cmd, cwd=None, logname='run', timeout=None):
         """Runs cmd to its end with output in tmp/LOGNAME.log; returns
-        (wall s, peak RSS KiB, exit status, output text)."""
+        (wall s, peak RSS KiB, exit status, output text). A command still
+        running after `timeout` seconds (default: 60 quick, 300 full) is
+        killed and counts as failed."""
         path = os.path.join(self.tmp, logname + '.log')
         with open(path, 'wb') as lf:
             t0 = time.monotonic()
             p = subprocess.Popen(cmd, stdout=lf, stderr=subprocess.STDOUT,
                                  cwd=cwd)
+            # wait4 blocks here; the timer kills only this child
+            killer = threading.Timer(timeout or (60 if self.quick else 300),
+                                     p.kill)
+            killer.start()
             _, status, ru = os.wait4(p.pid, 0)
+            killer.cancel()
             wall = time.monotonic() - t0
             p.returncode = os.waitstatus_to_exitcode(status)
         with open(path, 'rb') as lf:
@@ -251,7 +262,7 @@ class Bench:
             out.append(c)
         self.res['compare'] = out
         if not self.povray:
-            self.res['pov_skipped'] = 'povray is not installed'
+            self.res['pov_skipped'] = 'no povray installed, or BENCH_POVRAY=none'
 
     def run_probe(self):
         n = 10000 if self.quick else 1000000
@@ -350,7 +361,7 @@ class Bench:
                     row['pov'] = m['pov']
                 rows.append(row)
         self.res['scale_threads'] = dict(
-            scene='%dx%d, 1 spp (mesh: %s)' % (w, h, os.path.basename(mjs)),
+            scene='%dx%d, 1 spp; mesh: %s' % (w, h, os.path.basename(mjs)),
             rows=rows)
 
     def daemon(self):
@@ -360,10 +371,11 @@ class Bench:
         sock = os.path.join(d, 'tesserad.sock')
         dlog = open(os.path.join(d, 'tesserad.log'), 'wb')
         dout = os.path.join(d, 'tesserad.out')
-        p = subprocess.Popen(
-            [self.tesserad, '--listen', '127.0.0.1:0', '--socket', sock,
-             '--spool', os.path.join(d, 'spool'), '--log-level', 'warn'],
-            stdout=open(dout, 'wb'), stderr=dlog)
+        with open(dout, 'wb') as o:
+            p = subprocess.Popen(
+                [self.tesserad, '--listen', '127.0.0.1:0', '--socket', sock,
+                 '--spool', os.path.join(d, 'spool'), '--log-level', 'warn'],
+                stdout=o, stderr=dlog)
         addr = None
         for _ in range(200):
             with open(dout) as f:
@@ -399,7 +411,7 @@ class Bench:
 
     def daemon_measure(self, addr, sph, fig3):
         res = {}
-        pairs = 1 if self.quick else 5
+        pairs = 1 if self.quick else 9    # sub-second jobs: noisy
         if self.quick:
             e2e = [('fig3', 'fig3 240x135, 4 spp', fig3, 240, 135, 4)]
         else:
@@ -429,6 +441,8 @@ class Bench:
             if one and dae:
                 row['overhead'] = (statistics.median(dae) /
                                    statistics.median(one) - 1)
+                # the least disturbed run of each: less noise from others
+                row['overhead_min'] = min(dae) / min(one) - 1
             rows.append(row)
         res['end_to_end'] = rows
 
@@ -516,7 +530,7 @@ class Bench:
             ('mesh scene: total rays/s >= 70% of the Embree probe\'s '
              'single-ray rate (both threads)', pr.get('share_of_single'),
              lambda v: v >= TARGETS['probe_share'], '{:.0%}'.format),
-            ('daemon overhead <= 5% (worst end-to-end scene)',
+            ('daemon overhead <= 5% (worst end-to-end scene, of medians)',
              max(ov) if ov and None not in ov else None,
              lambda v: v <= TARGETS['daemon_overhead'], pct),
             ('fig3: first tile within 50 ms of accepted (median)',
@@ -551,8 +565,11 @@ class Bench:
                                capture_output=True, text=True)
             m = re.search(r'POV-Ray (\S+)', o.stdout + o.stderr)
             pv = m.group(1) if m else '?'
+        git = subprocess.run(['git', '-C', ROOT, 'describe', '--always',
+                              '--dirty'], capture_output=True, text=True)
         return dict(date=datetime.datetime.now().astimezone().isoformat(
                         timespec='seconds'),
+                    commit=git.stdout.strip() or '?',
                     nproc=self.threads, cpu=cpu, kernel=platform.release(),
                     loadavg_start=os.getloadavg(), tessera=ver, povray=pv,
                     mem_gib=round(os.sysconf('SC_PAGE_SIZE') *
@@ -641,6 +658,8 @@ def summarise(runs):
                 encode=med([r['encode'] for r in runs]),
                 render_wall=render_wall, rays=rays, total_rays=total,
                 mrays_per_s=total / render_wall * 1e-6 if render_wall else 0,
+                mrays_per_s_by_type={k: v / render_wall * 1e-6 if render_wall
+                                     else 0 for k, v in rays.items()},
                 rss_kb=max(r['rss_kb'] for r in runs), n=len(runs),
                 triangles=runs[0].get('triangles'))
 
@@ -672,11 +691,11 @@ def rays_txt(r):
 def report(res):
     m = res['machine']
     L = []
-    L.append('Command: `%s` — %s, %d CPUs (%s), %.0f GiB, Linux %s; %s; '
-             'POV-Ray %s. Load average %.2f at the start, %.2f at the end; '
-             'the run took %.0f s.' % (
+    L.append('Command: `%s` — %s, %d CPUs (%s), %.0f GiB, Linux %s; %s '
+             'at %s; POV-Ray %s. Load average %.2f at the start, %.2f at the '
+             'end; the run took %.0f s.' % (
                  res['command'], m['date'], m['nproc'], m['cpu'],
-                 m['mem_gib'], m['kernel'], m['tessera'],
+                 m['mem_gib'], m['kernel'], m['tessera'], m['commit'],
                  m['povray'] or 'not installed', m['loadavg_start'][0],
                  m['loadavg_end'][0], res['seconds']))
     L.append('')
@@ -829,13 +848,15 @@ def report(res):
                  'stream, write) against `tesserad render` of the same '
                  'frame, alternating, wall seconds.')
         L.append('')
-        L.append('| scene | one-shot s | through the daemon s | overhead |')
-        L.append('|---|---|---|---|')
+        L.append('| scene | one-shot s | through the daemon s | overhead '
+                 '(of medians) | overhead (of minima) |')
+        L.append('|---|---|---|---|---|')
         for r in d.get('end_to_end', []):
-            L.append('| %s | %s | %s | %s |' % (
+            L.append('| %s | %s | %s | %s | %s |' % (
                 r['label'], wall_txt(r['oneshot']), wall_txt(r['daemon']),
                 '%+.1f%%' % (100 * r['overhead']) if 'overhead' in r
-                else '—'))
+                else '—', '%+.1f%%' % (100 * r['overhead_min'])
+                if 'overhead_min' in r else '—'))
         L.append('')
         ft = d.get('first_tile')
         if ft:

@@ -20,9 +20,9 @@
  *
  * with 1 thread and with N (default: the online CPUs), and `single` once
  * more on a scene built without the robust flag and once on one built with
- * low quality (robust). Each is run R times (default
- * 3). Prints one JSON object on stdout: build time, and per run the median
- * and best rays per second, and the hit count (equal across modes: a check
+ * low quality (robust). Each is run R times (default 3) after one warm-up.
+ * Prints one JSON object on stdout: the build times, and per run the median
+ * and best rays per second and the hit count (equal across modes: a check
  * that every mode traced the same rays).
  *
  * Owns nothing of Tessera's: it reads the files itself, so it measures

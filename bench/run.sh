@@ -4,6 +4,7 @@
 #
 # The full run installs POV-Ray (Debian `povray`) when it is missing and
 # rewrites the results section of docs/BENCH.md (BENCH_DOC=0: leave it).
+# BENCH_POVRAY=none runs without POV-Ray (as on a machine without it).
 # BENCH_QUICK=1 runs a small subset in well under a minute; `make check`
 # runs it once so the benchmark cannot rot. It never installs anything: it
 # renders a tiny POV-Ray frame when povray is there, and reports POV-Ray as
@@ -22,7 +23,7 @@ done
 if [ "$QUICK" = 1 ]; then
     exec /usr/bin/python3 bench/bench.py --build "$B" --quick
 fi
-sh tools/deps.sh povray
+[ "${BENCH_POVRAY:-}" = none ] || sh tools/deps.sh povray
 if [ "${BENCH_DOC:-1}" = 1 ]; then
     exec /usr/bin/python3 bench/bench.py --build "$B" --doc docs/BENCH.md
 fi
