@@ -227,6 +227,8 @@ class Conn:
         else:
             fam = socket.AF_INET6 if ':' in where[0] else socket.AF_INET
             self.sock = socket.socket(fam, socket.SOCK_STREAM)
+            # small frames (SUBMIT_END) must not wait for Nagle's delay
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock.settimeout(timeout)
         self.sock.connect(where)
         self.rbuf = bytearray()
