@@ -4,6 +4,7 @@
 #   make demo       install what is missing, build, render the demo scene
 #   make check      install what is missing, build, run every test
 #   make bench      benchmarks (BENCH_QUICK=1 for the short set)
+#   make fuzz       libFuzzer on the protocol decoders (FUZZ_SECONDS=60)
 #   make install    PREFIX=/usr/local DESTDIR=
 #   make SAN=1 ...  the same with ASan + UBSan, into build-san/
 
@@ -128,6 +129,18 @@ bench: deps
 # Units go to $(PREFIX)/lib/systemd/system (/usr/lib/... with PREFIX=/usr;
 # systemd also reads /usr/local/lib/systemd/system), with ExecStart= naming
 # $(PREFIX)/bin. The example config is not installed over an existing one.
+# libFuzzer on the protocol decoders (clang), FUZZ_SECONDS long
+FUZZ_SECONDS ?= 60
+fuzz:
+	@sh tools/deps.sh clang
+	@mkdir -p $(B)/fuzz-corpus
+	clang -std=c11 -g -O1 -I. -fsanitize=fuzzer,address,undefined \
+	    -o $(B)/proto_fuzz tools/proto_fuzz.c proto/proto.c
+	clang -std=c11 -g -O1 -I. -DPROTO_FUZZ_MAIN -o $(B)/proto_fuzz_main \
+	    tools/proto_fuzz.c proto/proto.c
+	$(B)/proto_fuzz_main -s $(B)/fuzz-corpus
+	$(B)/proto_fuzz -max_len=4096 -max_total_time=$(FUZZ_SECONDS) $(B)/fuzz-corpus
+
 install: all
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(B)/tesserad $(DESTDIR)$(PREFIX)/bin/tesserad
@@ -151,7 +164,7 @@ install: all
 clean:
 	rm -rf build build-san demo.exr demo.png
 
-.PHONY: all deps demo check check-san bench install clean
+.PHONY: all deps demo check check-san bench fuzz install clean
 .SECONDARY:
 
 -include $(shell find $(B) -name '*.d' 2>/dev/null)
