@@ -47,7 +47,10 @@ DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c \
               daemon/modbus.c daemon/notify.c
 PROTO_SRC  := proto/proto.c
-CLIENT_SRC := $(sort $(wildcard client/*.c))
+CLIENT_SRC := client/client.c client/cmd_fetch.c client/cmd_jobs.c \
+              client/cmd_submit.c client/cmd_wait.c client/jsonout.c \
+              client/main.c client/net.c client/output.c client/progress.c \
+              client/scene.c client/stream.c
 TOOLS_SRC  := tools/mkmesh.c
 
 UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool
