@@ -112,18 +112,24 @@ void client_err_print(const client_err *e)
     fprintf(stderr, "tessera: %s\n", e->msg);
 }
 
+/* One "tessera: ..." line on stderr, with the progress bar out of the way. */
+static void say(const char *fmt, va_list ap)
+{
+    progress_suspend();
+    fputs("tessera: ", stderr);
+    vfprintf(stderr, fmt, ap);
+    fputc('\n', stderr);
+}
+
 void client_note(const char *fmt, ...)
 {
     va_list ap;
 
     if (client_quiet || client_json)
         return;
-    progress_suspend();
-    fputs("tessera: ", stderr);
     va_start(ap, fmt);
-    vfprintf(stderr, fmt, ap);
+    say(fmt, ap);
     va_end(ap);
-    fputc('\n', stderr);
 }
 
 void client_warn(const char *fmt, ...)
@@ -132,12 +138,9 @@ void client_warn(const char *fmt, ...)
 
     if (client_quiet)
         return;
-    progress_suspend();
-    fputs("tessera: ", stderr);
     va_start(ap, fmt);
-    vfprintf(stderr, fmt, ap);
+    say(fmt, ap);
     va_end(ap);
-    fputc('\n', stderr);
 }
 
 int64_t client_now_ms(void)

@@ -335,6 +335,15 @@ int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e);
  */
 int stream_result(stream_ctx *s, client_err *e);
 
+/*
+ * The whole of `wait` and `fetch`: connects to a, ATTACHes to job with
+ * flags (tiles go to out, which may be NULL without PROTO_STREAM_TILES),
+ * follows the stream to END and returns stream_result's status, or -1 with
+ * e set.
+ */
+int stream_follow(uint64_t job, uint32_t flags, output *out, const net_addr *a,
+                  client_err *e);
+
 /* --- progress display (progress.c) ----------------------------------- */
 
 enum progress_mode { PROGRESS_OFF, PROGRESS_BAR, PROGRESS_JSON };

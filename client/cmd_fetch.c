@@ -15,34 +15,16 @@
 
 int cmd_fetch(const client_opts *o, const net_addr *a)
 {
-    stream_ctx st;
     client_err e;
-    net_conn *c = NULL;
     output *out = NULL;
     uint64_t job = 0;
-    int rc;
+    int rc = -1;
 
     client_parse_job(o->args[0], &job);     /* main checked it */
-    if (!(out = output_new(o->output, &e)))
-        goto fail;
-    if (o->preview && output_set_preview(out, o->preview, &e) < 0)
-        goto fail;
-    if (!(c = net_open(a, &e)))
-        goto fail;
-    progress_start(job);
-    stream_init(&st, job, PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS, 0, out);
-    if (stream_attach(&st, c, &e) < 0 && !e.lost)
-        goto fail;
-    if (stream_run(&st, &c, a, &e) < 0)
-        goto fail;
-    rc = stream_result(&st, &e);
-    if (rc < 0)
-        goto fail;
+    if ((out = output_new(o->output, &e)) &&
+        (!o->preview || output_set_preview(out, o->preview, &e) == 0))
+        rc = stream_follow(job, PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS, out,
+                           a, &e);
     output_free(out);
-    net_close(c);
-    return rc;
-fail:
-    output_free(out);
-    net_close(c);
-    return client_fail(&e, job);
+    return rc < 0 ? client_fail(&e, job) : rc;
 }

@@ -13,27 +13,10 @@
 
 int cmd_wait(const client_opts *o, const net_addr *a)
 {
-    stream_ctx st;
     client_err e;
-    net_conn *c;
     uint64_t job = 0;
-    int rc;
 
     client_parse_job(o->args[0], &job);     /* main checked it */
-    if (!(c = net_open(a, &e)))
-        return client_fail(&e, job);
-    progress_start(job);
-    stream_init(&st, job, PROTO_STREAM_PROGRESS, 0, NULL);
-    if (stream_attach(&st, c, &e) < 0 && !e.lost)
-        goto fail;
-    if (stream_run(&st, &c, a, &e) < 0)
-        goto fail;
-    rc = stream_result(&st, &e);
-    if (rc < 0)
-        goto fail;
-    net_close(c);
-    return rc;
-fail:
-    net_close(c);
-    return client_fail(&e, job);
+    int rc = stream_follow(job, PROTO_STREAM_PROGRESS, NULL, a, &e);
+    return rc < 0 ? client_fail(&e, job) : rc;
 }

@@ -18,6 +18,7 @@
 #include <string.h>
 
 #include "client/client.h"
+#include "render/exrio.h"
 
 #define RECV_SLICE_MS   250     /* wake up this often for the ETA display */
 
@@ -78,13 +79,7 @@ static void json_info(const proto_image_info *ii)
     jsonout_u64("spp", ii->spp);
     jsonout_u64("depth", ii->depth);
     jsonout_cstr("pixel_type", ii->pixel_type == PROTO_PIXEL_HALF ? "half" : "float");
-    jsonout_cstr("compression", ii->compression == PROTO_COMPRESS_NONE ? "none" :
-                 ii->compression == PROTO_COMPRESS_RLE ? "rle" :
-                 ii->compression == PROTO_COMPRESS_ZIPS ? "zips" :
-                 ii->compression == PROTO_COMPRESS_ZIP ? "zip" :
-                 ii->compression == PROTO_COMPRESS_PIZ ? "piz" :
-                 ii->compression == PROTO_COMPRESS_PXR24 ? "pxr24" :
-                 ii->compression == PROTO_COMPRESS_B44 ? "b44" : "b44a");
+    jsonout_cstr("compression", exrio_compression_name(ii->compression));
     jsonout_end();
 }
 
@@ -288,4 +283,21 @@ int stream_result(stream_ctx *s, client_err *e)
                 s->end_message[0] ? ")" : "");
         return CLIENT_EX_CANCELLED;
     }
+}
+
+int stream_follow(uint64_t job, uint32_t flags, output *out, const net_addr *a,
+                  client_err *e)
+{
+    stream_ctx st;
+    net_conn *c = net_open(a, e);
+    int rc = -1;
+
+    if (!c)
+        return -1;
+    progress_start(job);
+    stream_init(&st, job, flags, 0, out);
+    if ((stream_attach(&st, c, e) == 0 || e->lost) && stream_run(&st, &c, a, e) == 0)
+        rc = stream_result(&st, e);
+    net_close(c);
+    return rc;
 }
