@@ -335,7 +335,7 @@ static int run(int argc, char **argv, seen *opts)
     memset(&o, 0, sizeof o);
     o.depth = -1;
     o.pixel_type = PROTO_PIXEL_HALF;
-    o.compression = PROTO_COMPRESS_RLE;
+    o.compression = PROTO_DEFAULT_COMPRESSION;
 
     /* pass 1: split options from arguments */
     for (int i = 1; i < argc; i++) {

@@ -15,6 +15,7 @@
 #include "daemon/config.h"
 #include "daemon/daemon.h"
 #include "daemon/log.h"
+#include "proto/limits.h"
 #include "render/limits.h"
 
 enum key_type { K_INT, K_STR, K_LOGLEVEL };
@@ -56,6 +57,7 @@ static const key keys[] = {
      "SECONDS", "silence after which an idle connection is closed"},
     {"log_level", K_LOGLEVEL, OFF(log_level), 0, 0, 0, "info",
      "LEVEL", "error, warn, info or debug"},
+    /* "64": PROTO_DEFAULT_TILE, checked in config_defaults */
     {"tile", K_INT, OFF(tile), 0, RT_MIN_TILE, RT_MAX_TILE, "64",
      "N", "default tile side in pixels"},
     {"modbus", K_STR, OFF(modbus), SZ(modbus), 0, 0, "",
@@ -132,6 +134,9 @@ void config_defaults(config *c)
     for (int i = 0; i < NKEYS; i++)
         if (set_value(c, &keys[i], keys[i].def, err, sizeof err) < 0)
             fatalx(EX_SOFTWARE, "built-in default: %s", err);
+    if (c->tile != (int)PROTO_DEFAULT_TILE)
+        fatalx(EX_SOFTWARE, "built-in default tile %d is not the protocol's %u",
+               c->tile, PROTO_DEFAULT_TILE);
 }
 
 int config_set(config *c, const char *name, const char *value, char *err,

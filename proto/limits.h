@@ -81,6 +81,12 @@
  * granularity and per-chunk overhead at typical resolutions. */
 #define PROTO_DEFAULT_TILE      64u
 
+/* Compression a client asks for unless told otherwise (the value of
+ * PROTO_COMPRESS_RLE): lossless and about 5% of the render time of even
+ * the cheapest frames (docs/BENCH.md). `tesserad render` uses the same,
+ * so a default job and a default one-shot render give the same file. */
+#define PROTO_DEFAULT_COMPRESSION 1u
+
 /* --- tiles and lists ----------------------------------------------- */
 
 /* Tiles in one image at the smallest tile size and largest resolution:

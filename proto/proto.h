@@ -112,6 +112,8 @@ enum proto_compression {
     PROTO_COMPRESS_B44A  = 7
 };
 #define PROTO_COMPRESS_MAX 7
+_Static_assert(PROTO_DEFAULT_COMPRESSION == PROTO_COMPRESS_RLE,
+               "proto/limits.h names RLE by value");
 
 /* Stream flags (SUBMIT.flags, ATTACH.flags). */
 #define PROTO_STREAM_TILES      0x1u    /* send TILE frames */
