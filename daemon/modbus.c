@@ -48,6 +48,7 @@
 
 #include "daemon/jobs.h"
 #include "daemon/log.h"
+#include "daemon/listen.h"
 #include "daemon/modbus.h"
 
 /* --- the register map (proto/MODBUS.md; bump MB_MAP_VERSION on change) */
@@ -456,43 +457,6 @@ static void *mb_main(void *arg)
 
 /* --- start, reload, stop ------------------------------------------------- */
 
-/* Binds and listens on HOST:PORT; returns the fd or -1 with err set. */
-static int mb_listen(const char *spec, char *err, size_t errlen)
-{
-    char host[256];
-    const char *colon = strrchr(spec, ':');
-    if (!colon || colon == spec || !colon[1] || (size_t)(colon - spec) >= sizeof host) {
-        snprintf(err, errlen, "modbus: expected HOST:PORT, got '%s'", spec);
-        return -1;
-    }
-    snprintf(host, sizeof host, "%.*s", (int)(colon - spec), spec);
-    size_t hl = strlen(host);
-    if (hl >= 2 && host[0] == '[' && host[hl - 1] == ']') {
-        memmove(host, host + 1, hl - 2);
-        host[hl - 2] = '\0';
-    }
-    struct addrinfo hints = {.ai_family = AF_UNSPEC, .ai_socktype = SOCK_STREAM,
-                             .ai_flags = AI_PASSIVE | AI_NUMERICSERV};
-    struct addrinfo *ai;
-    int rc = getaddrinfo(host, colon + 1, &hints, &ai);
-    if (rc != 0) {
-        snprintf(err, errlen, "modbus %s: %s", spec, gai_strerror(rc));
-        return -1;
-    }
-    int fd = socket(ai->ai_family, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
-    int one = 1;
-    if (fd < 0 || setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one) < 0 ||
-        bind(fd, ai->ai_addr, ai->ai_addrlen) < 0 || listen(fd, 64) < 0) {
-        snprintf(err, errlen, "modbus %s: %s", spec, strerror(errno));
-        if (fd >= 0)
-            close(fd);
-        freeaddrinfo(ai);
-        return -1;
-    }
-    freeaddrinfo(ai);
-    return fd;
-}
-
 static void mb_release(void)
 {
     for (int i = 0; i < MODBUS_SRV_MAX_CONNECTIONS; i++)
@@ -534,7 +498,7 @@ int modbus_start(const config *cfg, int listen_fd, char *err, size_t errlen)
             return -1;
         }
         M.listen_fd = listen_fd;
-    } else if ((M.listen_fd = mb_listen(cfg->modbus, err, errlen)) < 0) {
+    } else if ((M.listen_fd = listen_tcp(cfg->modbus, "modbus", NULL, 0, err, errlen)) < 0) {
         return -1;
     }
     M.wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);

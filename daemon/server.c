@@ -35,6 +35,7 @@
 
 #include "daemon/daemon.h"
 #include "daemon/jobs.h"
+#include "daemon/listen.h"
 #include "daemon/log.h"
 #include "daemon/modbus.h"
 #include "daemon/notify.h"
@@ -1044,51 +1045,6 @@ static void on_tick(int64_t now)
 
 /* --- listeners ------------------------------------------------------- */
 
-/* Binds and listens on HOST:PORT (port 0: any free one). The address
- * actually bound is written to bound[boundlen]. */
-static int listen_tcp(const char *spec, char *bound, size_t boundlen,
-                      char *err, size_t errlen)
-{
-    char host[256];
-    const char *colon = strrchr(spec, ':');
-    if (!colon || colon == spec || !colon[1]) {
-        snprintf(err, errlen, "listen: expected HOST:PORT, got '%s'", spec);
-        return -1;
-    }
-    snprintf(host, sizeof host, "%.*s", (int)(colon - spec), spec);
-    if (host[0] == '[' && host[strlen(host) - 1] == ']') {
-        memmove(host, host + 1, strlen(host));
-        host[strlen(host) - 1] = '\0';
-    }
-    struct addrinfo hints = {.ai_family = AF_UNSPEC, .ai_socktype = SOCK_STREAM,
-                             .ai_flags = AI_PASSIVE | AI_NUMERICSERV};
-    struct addrinfo *ai;
-    int rc = getaddrinfo(host, colon + 1, &hints, &ai);
-    if (rc != 0) {
-        snprintf(err, errlen, "listen %s: %s", spec, gai_strerror(rc));
-        return -1;
-    }
-    int fd = socket(ai->ai_family, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
-    int one = 1;
-    if (fd < 0 || setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one) < 0 ||
-        bind(fd, ai->ai_addr, ai->ai_addrlen) < 0 || listen(fd, 128) < 0) {
-        snprintf(err, errlen, "listen %s: %s", spec, strerror(errno));
-        if (fd >= 0)
-            close(fd);
-        freeaddrinfo(ai);
-        return -1;
-    }
-    freeaddrinfo(ai);
-    struct sockaddr_storage ss;
-    socklen_t sl = sizeof ss;
-    char h[INET6_ADDRSTRLEN] = "?", p[8] = "?";
-    if (getsockname(fd, (struct sockaddr *)&ss, &sl) == 0)
-        getnameinfo((struct sockaddr *)&ss, sl, h, sizeof h, p, sizeof p,
-                    NI_NUMERICHOST | NI_NUMERICSERV);
-    snprintf(bound, boundlen, ss.ss_family == AF_INET6 ? "[%s]:%s" : "%s:%s", h, p);
-    return fd;
-}
-
 static int listen_unix(const char *path, char *err, size_t errlen)
 {
     struct sockaddr_un sa = {.sun_family = AF_UNIX};
@@ -1214,7 +1170,7 @@ int server_run(const config *cfg, server_reload_fn reload)
         mcfg.modbus[0] = '\0';
     }
     if (!nf.n && cfg->listen[0] &&
-        (S.tcp_fd = listen_tcp(cfg->listen, bound, sizeof bound, err, sizeof err)) < 0)
+        (S.tcp_fd = listen_tcp(cfg->listen, "listen", bound, sizeof bound, err, sizeof err)) < 0)
         fatalx(EX_UNAVAILABLE, "%s", err);
     if (!nf.n && cfg->socket_path[0] &&
         (S.unix_fd = listen_unix(cfg->socket_path, err, sizeof err)) < 0)
