@@ -5,7 +5,7 @@
  * life cycle of struct rt_scene: rt_scene_load parses (scene.c), then
  * attaches one Embree geometry per object, with geomID equal to the object's
  * index, and commits the BVH. Meshes share their vertex and index arrays with
- * Embree (no copy); analytic spheres are Embree sphere points.
+ * Embree (no copy); analytic spheres are user geometry (sphere.c).
  *
  * It does not shade (trace.c) and does not read files (the caller's resolve
  * callback does).
@@ -81,20 +81,9 @@ static int attach_object(RTCScene scn, const rt_desc *d, uint32_t i,
     RTCGeometry g;
 
     if (o->kind == RT_OBJ_SPHERE) {
-        g = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_SPHERE_POINT);
+        g = sphere_geometry(device, o);
         if (!g)
             return fail_embree(err, "creating a sphere");
-        float *p = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
-                                           RTC_FORMAT_FLOAT4,
-                                           4 * sizeof(float), 1);
-        if (!p) {
-            rtcReleaseGeometry(g);
-            return fail_embree(err, "allocating a sphere");
-        }
-        p[0] = o->center.x;
-        p[1] = o->center.y;
-        p[2] = o->center.z;
-        p[3] = o->radius;
     } else {
         if (o->mesh.ntris == 0)
             return 0;       /* nothing to hit; the ID stays unused */

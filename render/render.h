@@ -80,9 +80,12 @@ uint64_t rt_scene_triangles(const rt_scene *s);
  * row 0 at the top) into `rgba`, w*h*4 floats, row-major, linear RGB and
  * alpha. The rectangle must lie inside the frame. Adds the rays traced to
  * *stats (may be NULL). Thread-safe; sets flush-to-zero in the calling
- * thread. When `cancel` is not NULL it is read before every row: once it
- * is non-zero the call stops and returns -1 (rgba is then incomplete);
- * otherwise it returns 0.
+ * thread. When `cancel` is not NULL it is read before every 8x8 pixel
+ * block: once it is non-zero the call stops and returns -1 (rgba is then
+ * incomplete); otherwise it returns 0. Pixels are rendered in 8x8 blocks
+ * on a grid fixed to the frame: a tile whose edges are not on that grid
+ * costs the blocks it cuts twice (once for each tile), but its pixels are
+ * the same.
  */
 int rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
                    float *rgba, rt_stats *stats, const atomic_int *cancel);

@@ -38,4 +38,8 @@ float rng_float(rt_rng *r);     /* uniform in [0, 1) */
  * jittered points written to xy[2*n]. n == 1 gives the pixel centre. */
 void camera_samples(rt_rng *r, int n, float *xy);
 
+/* An analytic sphere as Embree user geometry (sphere.c); o must outlive
+ * the geometry. NULL when Embree fails. */
+RTCGeometry sphere_geometry(RTCDevice device, const rt_object *o);
+
 #endif

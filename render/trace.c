@@ -4,9 +4,11 @@
  * Owns shading (the simpleRT model: point lights with shadow rays,
  * Lambert + Blinn-Phong, ambient where no light reaches, mirror reflection
  * with a fixed or Schlick reflectivity, Snell refraction with total internal
- * reflection) and the tile loop. Intersection is Embree's; the camera and the
- * sample pattern are camera.c's. docs/RENDERING.md states the model and
- * where it differs from the seed.
+ * reflection) and the tile loop. Rays are traced and shaded in groups (see
+ * "Rays travel together" below), so Embree sees packets, not single rays.
+ * Intersection is Embree's (spheres: sphere.c); the camera and the sample
+ * pattern are camera.c's. docs/RENDERING.md states the model and where it
+ * differs from the seed.
  */
 #include <math.h>
 #include <string.h>
@@ -63,40 +65,45 @@ static vec3 spawn_origin(const hit *h, vec3 dir)
     return offset_point(h->p, v3_dot(dir, h->ng) >= 0.0f ? h->ng : v3_neg(h->ng));
 }
 
-static void ray_setup(struct RTCRay *r, vec3 o, vec3 d, float tfar)
-{
-    r->org_x = o.x;
-    r->org_y = o.y;
-    r->org_z = o.z;
-    r->dir_x = d.x;
-    r->dir_y = d.y;
-    r->dir_z = d.z;
-    r->tnear = 0.0f;
-    r->tfar = tfar;
-    r->time = 0.0f;
-    r->mask = 0xffffffffu;
-    r->id = 0;
-    r->flags = 0;
-}
+/*
+ * Rays travel together. Up to WIDE rays are shaded as one group and handed
+ * to Embree as dense packets of PK, its widest packet. A group's members
+ * are fixed by the image alone (the samples of one BLOCK x BLOCK pixel
+ * block in pixel-major order, then the lanes of a parent group that spawn a
+ * child), never by the tile or the thread, so every ray meets the same
+ * companions and takes the same path through Embree on every run: images
+ * stay bit-identical across tile sizes, orders and thread counts.
+ */
+#define PK 16
+#define WIDE 64
+#define BLOCK 8
 
-/* Fills h from an Embree hit of the ray (o, d). */
-static void hit_resolve(const rt_scene *s, const struct RTCRayHit *rh, vec3 o, vec3 d,
-                        hit *h)
+typedef struct group {
+    int n;                  /* rays 0..n-1 are live */
+    vec3 o[WIDE], d[WIDE];
+} group;
+
+static void group_trace(const rt_scene *s, const group *g, int depth,
+                        vec3 *out, rt_stats *st);
+
+/* Fills h from lane k of an Embree packet hit of the ray (o, d). */
+static void hit_resolve(const rt_scene *s, const struct RTCRayHit16 *rh, int k,
+                        vec3 o, vec3 d, hit *h)
 {
-    const rt_object *obj = &s->d.objects[rh->hit.geomID];
+    const rt_object *obj = &s->d.objects[rh->hit.geomID[k]];
     vec3 ng;
 
     h->m = &s->d.materials[obj->material];
     if (obj->kind == RT_OBJ_SPHERE) {
         /* Project onto the sphere: exact up to rounding whatever t was. */
-        vec3 p = v3_madd(o, d, rh->ray.tfar);
+        vec3 p = v3_madd(o, d, rh->ray.tfar[k]);
         ng = v3_norm(v3_sub(p, obj->center));
         h->p = v3_madd(obj->center, ng, obj->radius);
         h->n = ng;
     } else {
         const rt_mesh *m = &obj->mesh;
-        const uint32_t *tri = m->idx + 3 * (size_t)rh->hit.primID;
-        float u = rh->hit.u, v = rh->hit.v, w = 1.0f - u - v;
+        const uint32_t *tri = m->idx + 3 * (size_t)rh->hit.primID[k];
+        float u = rh->hit.u[k], v = rh->hit.v[k], w = 1.0f - u - v;
         const float *a = m->pos + 3 * (size_t)tri[0];
         const float *b = m->pos + 3 * (size_t)tri[1];
         const float *c = m->pos + 3 * (size_t)tri[2];
@@ -105,7 +112,7 @@ static void hit_resolve(const rt_scene *s, const struct RTCRayHit *rh, vec3 o, v
         h->p = v3(w * a[0] + u * b[0] + v * c[0],
                   w * a[1] + u * b[1] + v * c[1],
                   w * a[2] + u * b[2] + v * c[2]);
-        ng = v3_norm(v3(rh->hit.Ng_x, rh->hit.Ng_y, rh->hit.Ng_z));
+        ng = v3_norm(v3(rh->hit.Ng_x[k], rh->hit.Ng_y[k], rh->hit.Ng_z[k]));
         if (m->normals) {
             const float *na = m->normals + 3 * (size_t)tri[0];
             const float *nb = m->normals + 3 * (size_t)tri[1];
@@ -127,112 +134,294 @@ static void hit_resolve(const rt_scene *s, const struct RTCRayHit *rh, vec3 o, v
     h->ng = ng;
 }
 
-static vec3 trace(const rt_scene *s, vec3 o, vec3 d, int depth, rt_stats *st);
-
-/* Direct light: diffuse and specular from every light the point sees,
- * ambient where none does. */
-static vec3 shade_direct(const rt_scene *s, const hit *h, vec3 d, rt_stats *st)
+/* Sets lane k of a packet ray. */
+static void lane_set(struct RTCRay16 *r, int k, vec3 o, vec3 d, float tfar)
 {
-    const rt_material *m = h->m;
-    vec3 c = v3(0, 0, 0);
-    vec3 origin = offset_point(h->p, h->ng);
-    int lit = 0;
-    struct RTCIntersectContext ctx;
-
-    rtcInitIntersectContext(&ctx);
-    for (uint32_t i = 0; i < s->d.nlights; i++) {
-        const rt_light *l = &s->d.lights[i];
-        vec3 lv = v3_sub(l->pos, h->p);
-        float dist2 = v3_len2(lv);
-        if (!(dist2 > 0.0f))
-            continue;
-        float dist = sqrtf(dist2);
-        vec3 ldir = v3_scale(lv, 1.0f / dist);
-        float ndotl = v3_dot(h->n, ldir);
-        if (ndotl <= 0.0f)          /* the light is behind the surface */
-            continue;
-        if (v3_dot(h->ng, ldir) <= 0.0f)
-            continue;               /* ... of the true surface */
-        struct RTCRay sr;
-        ray_setup(&sr, origin, ldir, dist);
-        st->shadow++;
-        rtcOccluded1(s->scn, &ctx, &sr);
-        if (sr.tfar < 0.0f)         /* Embree marks occlusion with -inf */
-            continue;
-        lit = 1;
-        vec3 li = v3_scale(l->color, l->energy / dist2);
-        c = v3_add(c, v3_scale(v3_mul(m->diffuse, li), ndotl));
-        vec3 hv = v3_norm(v3_sub(ldir, d));
-        float ndoth = v3_dot(h->n, hv);
-        if (ndoth > 0.0f && (m->specular.x > 0 || m->specular.y > 0 ||
-                             m->specular.z > 0))
-            c = v3_add(c, v3_scale(v3_mul(m->specular, li),
-                                   powf(ndoth, m->hardness)));
-    }
-    if (!lit)
-        c = v3_add(c, v3_mul(m->diffuse, s->d.ambient));
-    return c;
+    r->org_x[k] = o.x;
+    r->org_y[k] = o.y;
+    r->org_z[k] = o.z;
+    r->dir_x[k] = d.x;
+    r->dir_y[k] = d.y;
+    r->dir_z[k] = d.z;
+    r->tnear[k] = 0.0f;
+    r->tfar[k] = tfar;
+    r->time[k] = 0.0f;
+    r->mask[k] = 0xffffffffu;
+    r->id[k] = 0;
+    r->flags[k] = 0;
 }
 
-static vec3 shade(const rt_scene *s, const hit *h, vec3 d, int depth,
-                  rt_stats *st)
+/*
+ * First hits of the rays of g: h[k], with hitmask[k] set where ray k hit
+ * something. The rays of a group share a direction or a point more often
+ * than not (a pixel block, the reflections off one surface, the rays
+ * toward one light), so Embree traverses them as coherent packets.
+ */
+static int group_intersect(const rt_scene *s, const group *g, hit *h,
+                           int *hitmask)
 {
-    const rt_material *m = h->m;
-    vec3 c = shade_direct(s, h, d, st);
-    if (depth <= 0)
-        return c;
+    struct RTCIntersectContext ctx;
+    _Alignas(64) struct RTCRayHit16 rh;
+    _Alignas(64) int valid[PK];
+    int nhit = 0;
 
-    float cos_i = -v3_dot(h->n, d);
-    float kr = m->use_fresnel ? optics_schlick(m->ior, fabsf(cos_i)) : m->mirror;
-    float refl_w = kr;
-
-    if (m->transmission > 0.0f) {
-        float share = (1.0f - kr) * m->transmission;
-        float r = h->inside ? m->ior : 1.0f / m->ior;   /* n1 / n2 */
-        vec3 dt;
-        if (!optics_refract(d, h->n, r, &dt)) {
-            refl_w += share;    /* total internal reflection: all of it */
-        } else if (share > 0.0f) {
-            st->refraction++;
-            c = v3_add(c, v3_scale(trace(s, spawn_origin(h, dt), dt,
-                                         depth - 1, st), share));
+    rtcInitIntersectContext(&ctx);
+    ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+    for (int c = 0; c < g->n; c += PK) {
+        int m = g->n - c < PK ? g->n - c : PK;
+        for (int k = 0; k < PK; k++) {
+            valid[k] = k < m ? -1 : 0;
+            if (k >= m)
+                continue;
+            lane_set(&rh.ray, k, g->o[c + k], g->d[c + k], INFINITY);
+            rh.hit.geomID[k] = RTC_INVALID_GEOMETRY_ID;
+            rh.hit.instID[0][k] = RTC_INVALID_GEOMETRY_ID;
+        }
+        rtcIntersect16(valid, s->scn, &ctx, &rh);
+        for (int k = 0; k < m; k++) {
+            hitmask[c + k] = rh.hit.geomID[k] != RTC_INVALID_GEOMETRY_ID;
+            if (hitmask[c + k]) {
+                hit_resolve(s, &rh, k, g->o[c + k], g->d[c + k], &h[c + k]);
+                nhit++;
+            }
         }
     }
-    if (refl_w > 0.0f) {
-        vec3 dr = optics_reflect(d, h->n);
-        st->reflection++;
-        c = v3_add(c, v3_scale(trace(s, spawn_origin(h, dr), dr,
-                                     depth - 1, st), refl_w));
-    }
+    return nhit;
+}
+
+static int v3_is_zero(vec3 a)
+{
+    return a.x == 0.0f && a.y == 0.0f && a.z == 0.0f;
+}
+
+/* What a hit gets from one light of radiance li along ldir, if the shadow
+ * ray finds the way clear. */
+static vec3 light_term(const rt_material *m, const hit *h, vec3 d, vec3 li,
+                       vec3 ldir, float ndotl)
+{
+    vec3 c = v3_scale(v3_mul(m->diffuse, li), ndotl);
+    vec3 hv = v3_norm(v3_sub(ldir, d));
+    float ndoth = v3_dot(h->n, hv);
+    if (ndoth > 0.0f && (m->specular.x > 0 || m->specular.y > 0 ||
+                         m->specular.z > 0))
+        c = v3_add(c, v3_scale(v3_mul(m->specular, li),
+                               powf(ndoth, m->hardness)));
     return c;
 }
 
-static vec3 trace(const rt_scene *s, vec3 o, vec3 d, int depth, rt_stats *st)
+/*
+ * Direct light for the rays of g that hit (h[k]): diffuse and specular
+ * from every light the point sees, ambient where none does. The shadow
+ * rays toward one light go to Embree in dense packets. Adds to c[k].
+ */
+static void shade_direct(const rt_scene *s, const group *g, const hit *h,
+                         const int *hitmask, vec3 *c, rt_stats *st)
 {
     struct RTCIntersectContext ctx;
-    struct RTCRayHit rh;
-    hit h;
+    _Alignas(64) struct RTCRay16 sr;
+    _Alignas(64) int valid[PK];
+    vec3 origin[WIDE], term[PK];
+    int lane[PK];
+    int lit[WIDE];
 
     rtcInitIntersectContext(&ctx);
-    ray_setup(&rh.ray, o, d, INFINITY);
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(s->scn, &ctx, &rh);
-    if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID)
-        return s->d.background;
-    hit_resolve(s, &rh, o, d, &h);
-    return shade(s, &h, d, depth, st);
+    ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
+    for (int k = 0; k < g->n; k++) {
+        lit[k] = 0;
+        if (hitmask[k])
+            origin[k] = offset_point(h[k].p, h[k].ng);
+    }
+    for (uint32_t i = 0; i < s->d.nlights; i++) {
+        const rt_light *l = &s->d.lights[i];
+        int m = 0;
+
+        for (int k = 0; k <= g->n; k++) {
+            if (k < g->n && hitmask[k]) {
+                vec3 lv = v3_sub(l->pos, h[k].p);
+                float d2 = v3_len2(lv);
+                float dist = sqrtf(d2);
+                vec3 ld = v3_scale(lv, 1.0f / dist);
+                float nl = v3_dot(h[k].n, ld);
+                /* skip a light behind the shading or the true surface */
+                if (d2 > 0.0f && nl > 0.0f && v3_dot(h[k].ng, ld) > 0.0f) {
+                    const rt_material *mt = h[k].m;
+                    vec3 li = v3_scale(l->color, l->energy / d2);
+                    vec3 t = light_term(mt, &h[k], g->d[k], li, ld, nl);
+                    /* A black surface whose highlight rounds to nothing
+                     * here (glass away from the highlight) gets nothing
+                     * from this light, shadowed or not, and no ambient
+                     * either way: its shadow ray would change no bit. */
+                    if (!(v3_is_zero(mt->diffuse) && v3_is_zero(t))) {
+                        term[m] = t;
+                        lane[m] = k;
+                        lane_set(&sr, m, origin[k], ld, dist);
+                        m++;
+                    }
+                }
+            }
+            if (m == PK || (k == g->n && m > 0)) {
+                for (int j = 0; j < PK; j++)
+                    valid[j] = j < m ? -1 : 0;
+                st->shadow += (uint64_t)m;
+                rtcOccluded16(valid, s->scn, &ctx, &sr);
+                for (int j = 0; j < m; j++) {
+                    if (sr.tfar[j] < 0.0f)  /* Embree marks occlusion with -inf */
+                        continue;
+                    int q = lane[j];
+                    lit[q] = 1;
+                    c[q] = v3_add(c[q], term[j]);
+                }
+                m = 0;
+            }
+        }
+    }
+    for (int k = 0; k < g->n; k++)
+        if (hitmask[k] && !lit[k])
+            c[k] = v3_add(c[k], v3_mul(h[k].m->diffuse, s->d.ambient));
+}
+
+/*
+ * What the rays of g see, into out[0..n-1]: the first hit of each, its
+ * direct light, then (with depth left) the refracted and the reflected rays
+ * of all of them as two child groups, added in that order.
+ */
+static void group_trace(const rt_scene *s, const group *g, int depth,
+                        vec3 *out, rt_stats *st)
+{
+    int hitmask[WIDE];
+    hit h[WIDE];
+
+    int nhit = group_intersect(s, g, h, hitmask);
+    for (int k = 0; k < g->n; k++)
+        out[k] = hitmask[k] ? v3(0, 0, 0) : s->d.background;
+    if (!nhit)
+        return;
+    shade_direct(s, g, h, hitmask, out, st);
+    if (depth <= 0)
+        return;
+
+    /* the weights of each lane's two children, then the children */
+    group child;
+    float refr_w[WIDE], refl_w[WIDE];
+    int refr_of[WIDE], refl_of[WIDE];
+    vec3 refl_o[WIDE], refl_d[WIDE];
+    vec3 res[WIDE];
+    int nrefl = 0;
+
+    child.n = 0;
+    for (int k = 0; k < g->n; k++) {
+        if (!hitmask[k])
+            continue;
+        const rt_material *m = h[k].m;
+        vec3 d = g->d[k];
+        float cos_i = -v3_dot(h[k].n, d);
+        float kr = m->use_fresnel ? optics_schlick(m->ior, fabsf(cos_i)) : m->mirror;
+        float rw = kr;
+
+        if (m->transmission > 0.0f) {
+            float share = (1.0f - kr) * m->transmission;
+            float r = h[k].inside ? m->ior : 1.0f / m->ior;    /* n1 / n2 */
+            vec3 dt;
+            if (!optics_refract(d, h[k].n, r, &dt)) {
+                rw += share;    /* total internal reflection: all of it */
+            } else if (share > 0.0f) {
+                int j = child.n++;
+                child.o[j] = spawn_origin(&h[k], dt);
+                child.d[j] = dt;
+                refr_w[j] = share;
+                refr_of[j] = k;
+            }
+        }
+        if (rw > 0.0f) {
+            vec3 dr = optics_reflect(d, h[k].n);
+            int j = nrefl++;
+            refl_o[j] = spawn_origin(&h[k], dr);
+            refl_d[j] = dr;
+            refl_w[j] = rw;
+            refl_of[j] = k;
+        }
+    }
+    if (child.n) {
+        st->refraction += (uint64_t)child.n;
+        group_trace(s, &child, depth - 1, res, st);
+        for (int j = 0; j < child.n; j++)
+            out[refr_of[j]] = v3_add(out[refr_of[j]], v3_scale(res[j], refr_w[j]));
+    }
+    if (nrefl) {
+        child.n = nrefl;
+        memcpy(child.o, refl_o, (size_t)nrefl * sizeof refl_o[0]);
+        memcpy(child.d, refl_d, (size_t)nrefl * sizeof refl_d[0]);
+        st->reflection += (uint64_t)nrefl;
+        group_trace(s, &child, depth - 1, res, st);
+        for (int j = 0; j < nrefl; j++)
+            out[refl_of[j]] = v3_add(out[refl_of[j]], v3_scale(res[j], refl_w[j]));
+    }
 }
 
 void rt_trace(const rt_scene *s, const float org[3], const float dir[3],
               int depth, float rgb[3], rt_stats *stats)
 {
     rt_stats local = {0};
-    vec3 c = trace(s, v3(org[0], org[1], org[2]), v3(dir[0], dir[1], dir[2]),
-                   depth, stats ? stats : &local);
+    group g;
+    vec3 c;
+
+    g.n = 1;
+    g.o[0] = v3(org[0], org[1], org[2]);
+    g.d[0] = v3(dir[0], dir[1], dir[2]);
+    group_trace(s, &g, depth, &c, stats ? stats : &local);
     rgb[0] = c.x;
     rgb[1] = c.y;
     rgb[2] = c.z;
+}
+
+/*
+ * Renders the whole BLOCK x BLOCK pixel block at (bx, by), clipped to the
+ * frame, into sum[] (row-major within the block). The block, not the tile,
+ * is the unit, so a tile that cuts a block still gets the same pixels.
+ */
+static void render_block(const rt_scene *s, int bx, int by, vec3 *sum,
+                         rt_stats *st)
+{
+    const rt_desc *d = &s->d;
+    int bw = d->width - bx < BLOCK ? d->width - bx : BLOCK;
+    int bh = d->height - by < BLOCK ? d->height - by : BLOCK;
+    int np = bw * bh, n = d->spp;
+    rt_rng rng[BLOCK * BLOCK];
+    group g;
+    int pix[WIDE];
+    vec3 res[WIDE];
+    float xy[2 * RT_SPP_STACK];
+
+    for (int p = 0; p < np; p++) {
+        rng_seed(&rng[p], (uint32_t)(bx + p % bw), (uint32_t)(by + p / bw), d->seed);
+        sum[p] = v3(0, 0, 0);
+    }
+    for (int base = 0; base < n; base += RT_SPP_STACK) {
+        int k = n - base < RT_SPP_STACK ? n - base : RT_SPP_STACK;
+        /* strata span the whole pixel sample set only when it fits one
+         * batch; beyond that, each batch is stratified itself */
+        /* samples in pixel-major order, WIDE to a group; each pixel's
+         * samples are summed in their own order */
+        g.n = 0;
+        for (int p = 0; p < np; p++) {
+            camera_samples(&rng[p], k, xy);
+            for (int i = 0; i < k; i++) {
+                int j = g.n++;
+                camera_ray(&d->camera, d->width, d->height,
+                           (float)(bx + p % bw) + xy[2 * i],
+                           (float)(by + p / bw) + xy[2 * i + 1],
+                           &g.o[j], &g.d[j]);
+                pix[j] = p;
+                if (g.n == WIDE || (p == np - 1 && i == k - 1)) {
+                    st->camera += (uint64_t)g.n;
+                    group_trace(s, &g, d->depth, res, st);
+                    for (int q = 0; q < g.n; q++)
+                        sum[pix[q]] = v3_add(sum[pix[q]], res[q]);
+                    g.n = 0;
+                }
+            }
+        }
+    }
 }
 
 int rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
@@ -240,44 +429,38 @@ int rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
 {
     int rc = 0;
     rt_stats st = {0};
-    int n = s->d.spp;
-    float xy[2 * RT_SPP_STACK];
-    float inv = 1.0f / (float)n;
+    float inv = 1.0f / (float)s->d.spp;
+    vec3 sum[BLOCK * BLOCK];
 
     /* denormals only slow shading down; every tracing thread flushes them */
     _MM_SET_FLUSH_ZERO_MODE(_MM_FLUSH_ZERO_ON);
     _MM_SET_DENORMALS_ZERO_MODE(_MM_DENORMALS_ZERO_ON);
 
-    for (int y = 0; y < h; y++) {
-        if (cancel && atomic_load_explicit(cancel, memory_order_relaxed)) {
-            rc = -1;
-            break;
-        }
-        for (int x = 0; x < w; x++) {
-            int px = x0 + x, py = y0 + y;
-            rt_rng rng;
-            vec3 sum = v3(0, 0, 0);
+    for (int by = y0 - y0 % BLOCK; by < y0 + h && rc == 0; by += BLOCK) {
+        for (int bx = x0 - x0 % BLOCK; bx < x0 + w; bx += BLOCK) {
+            if (cancel && atomic_load_explicit(cancel, memory_order_relaxed)) {
+                rc = -1;
+                break;
+            }
+            int bw = s->d.width - bx < BLOCK ? s->d.width - bx : BLOCK;
+            int bh = s->d.height - by < BLOCK ? s->d.height - by : BLOCK;
 
-            rng_seed(&rng, (uint32_t)px, (uint32_t)py, s->d.seed);
-            for (int base = 0; base < n; base += RT_SPP_STACK) {
-                int k = n - base < RT_SPP_STACK ? n - base : RT_SPP_STACK;
-                /* strata span the whole pixel sample set only when it fits
-                 * one batch; beyond that, each batch is stratified itself */
-                camera_samples(&rng, k, xy);
-                for (int i = 0; i < k; i++) {
-                    vec3 o, d;
-                    camera_ray(&s->d.camera, s->d.width, s->d.height,
-                               (float)px + xy[2 * i], (float)py + xy[2 * i + 1],
-                               &o, &d);
-                    st.camera++;
-                    sum = v3_add(sum, trace(s, o, d, s->d.depth, &st));
+            render_block(s, bx, by, sum, &st);
+            for (int y = by; y < by + bh; y++) {
+                if (y < y0 || y >= y0 + h)
+                    continue;
+                for (int x = bx; x < bx + bw; x++) {
+                    if (x < x0 || x >= x0 + w)
+                        continue;
+                    vec3 c = sum[(y - by) * bw + (x - bx)];
+                    float *out = rgba + 4 * ((size_t)(y - y0) * (size_t)w +
+                                             (size_t)(x - x0));
+                    out[0] = c.x * inv;
+                    out[1] = c.y * inv;
+                    out[2] = c.z * inv;
+                    out[3] = 1.0f;
                 }
             }
-            float *out = rgba + 4 * ((size_t)y * (size_t)w + (size_t)x);
-            out[0] = sum.x * inv;
-            out[1] = sum.y * inv;
-            out[2] = sum.z * inv;
-            out[3] = 1.0f;
         }
     }
     if (stats) {

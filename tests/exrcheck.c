@@ -45,15 +45,24 @@ int main(int argc, char **argv)
             rc = 1;
         } else {
             size_t n = (size_t)a.width * (size_t)a.height * 4, diff = 0, first = 0;
-            for (size_t i = 0; i < n; i++)
-                if (memcmp(&p[i], &q[i], sizeof(float)) != 0 && diff++ == 0)
+            size_t big = 0;
+            double maxd = 0;
+            for (size_t i = 0; i < n; i++) {
+                if (memcmp(&p[i], &q[i], sizeof(float)) == 0)
+                    continue;
+                if (diff++ == 0)
                     first = i;
+                double d = fabs((double)p[i] - (double)q[i]);
+                maxd = d > maxd ? d : maxd;
+                big += d > 1e-3;
+            }
             if (diff) {
                 size_t pix = first / 4;
                 fprintf(stderr, "exrcheck: %zu values differ, first at pixel "
-                        "(%zu,%zu) channel %zu: %.9g vs %.9g\n", diff,
+                        "(%zu,%zu) channel %zu: %.9g vs %.9g; largest "
+                        "difference %.3g, %zu over 1e-3\n", diff,
                         pix % (size_t)a.width, pix / (size_t)a.width, first % 4,
-                        p[first], q[first]);
+                        p[first], q[first], maxd, big);
                 rc = 1;
             }
         }
