@@ -32,7 +32,7 @@ WARN := -Wall -Wextra -Werror -Wmissing-prototypes -Wstrict-prototypes \
         -Wno-unused-parameter
 CPPFLAGS += -D_DEFAULT_SOURCE -D_POSIX_C_SOURCE=200809L -I. \
             -I/usr/include/OpenEXR
-CFLAGS  += -std=c11 $(OPT) -g $(WARN) $(SANFLAGS) -pthread -MMD -MP
+CFLAGS  += -std=c11 $(OPT) -fno-math-errno -g $(WARN) $(SANFLAGS) -pthread -MMD -MP
 LDFLAGS += $(SANFLAGS) -pthread
 
 LIBS_RENDER := -lembree3 -ljansson -lm
@@ -69,6 +69,10 @@ all: $(BINS)
 $(B)/%.o: %.c
 	@mkdir -p $(dir $@)
 	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
+
+# The per-lane ray-sphere loop is written for the vectoriser; -O2 alone
+# vectorises only loops it can prove need no checks.
+$(B)/render/sphere.o: CFLAGS += -ftree-loop-vectorize -fvect-cost-model=dynamic
 
 $(B)/librender.a: $(RENDER_OBJ)
 	rm -f $@; ar rcs $@ $^

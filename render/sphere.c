@@ -29,55 +29,58 @@ static void sphere_bounds(const struct RTCBoundsFunctionArguments *a)
     a->bounds_o->upper_z = o->center.z + r;
 }
 
-/*
- * The nearest t in (tnear, tfar) where the ray (o, d), d of unit length,
- * meets the sphere, or -1. The discriminant comes from the distance of the
- * centre to the line (Haines et al., "Precision Improvements for Ray /
- * Sphere Intersection", Ray Tracing Gems, 2019) and the near root from the
- * product of the roots, so neither cancels for small or distant spheres.
- */
-static float sphere_hit(const rt_object *s, float ox, float oy, float oz,
-                        float dx, float dy, float dz, float tnear, float tfar)
-{
-    float fx = ox - s->center.x, fy = oy - s->center.y, fz = oz - s->center.z;
-    float b = fx * dx + fy * dy + fz * dz;          /* = -t of the closest point */
-    float lx = fx - b * dx, ly = fy - b * dy, lz = fz - b * dz;
-    float r2 = s->radius * s->radius;
-    float disc = r2 - (lx * lx + ly * ly + lz * lz);
-    if (disc < 0.0f)
-        return -1.0f;
-    float c = fx * fx + fy * fy + fz * fz - r2;     /* > 0: the origin is outside */
-    float q = -b - copysignf(sqrtf(disc), b);
-    float t0, t1;
-    if (q == 0.0f) {
-        t0 = t1 = 0.0f;
-    } else {
-        t0 = c / q;
-        t1 = q;
-        if (t0 > t1) {
-            float t = t0;
-            t0 = t1;
-            t1 = t;
-        }
-    }
-    if (t0 > tnear && t0 < tfar)
-        return t0;
-    if (t1 > tnear && t1 < tfar)
-        return t1;
-    return -1.0f;
-}
-
 /* Embree's packets of run-time width N are structures of arrays; the C API
  * leaves the indexing to the caller. Field f of lane i is at f*N + i. */
 enum { R_OX, R_OY, R_OZ, R_TNEAR, R_DX, R_DY, R_DZ, R_TIME, R_TFAR };
 enum { H_NGX, H_NGY, H_NGZ, H_U, H_V, H_PRIM, H_GEOM, H_INST };
 
-static float sphere_lane(const rt_object *s, const float *ray, unsigned N,
-                         unsigned i)
+#define MAXN 16             /* Embree's widest packet */
+
+/*
+ * For lanes 0..N-1 of the packet ray: the nearest t in (tnear, tfar) where
+ * the ray (o, d), d of unit length, meets the sphere, or -1. The
+ * discriminant comes from the distance of the centre to the line (Haines
+ * et al., "Precision Improvements for Ray / Sphere Intersection", Ray
+ * Tracing Gems, 2019) and the near root from the product of the roots, so
+ * neither cancels for small or distant spheres. Every lane is computed
+ * without branches, which lets the compiler run four at a time; the
+ * caller ignores the lanes Embree did not ask for. A tangent or degenerate
+ * lane (q == 0) yields roots of 0, inf or NaN that fail both range tests.
+ */
+static inline void sphere_lanes(const rt_object *s, const float *ray,
+                                unsigned N, float *restrict t)
 {
-    return sphere_hit(s, ray[R_OX * N + i], ray[R_OY * N + i], ray[R_OZ * N + i],
-                      ray[R_DX * N + i], ray[R_DY * N + i], ray[R_DZ * N + i],
-                      ray[R_TNEAR * N + i], ray[R_TFAR * N + i]);
+    float cx = s->center.x, cy = s->center.y, cz = s->center.z;
+    float r2 = s->radius * s->radius;
+
+    for (unsigned i = 0; i < N; i++) {
+        float dx = ray[R_DX * N + i], dy = ray[R_DY * N + i], dz = ray[R_DZ * N + i];
+        float fx = ray[R_OX * N + i] - cx, fy = ray[R_OY * N + i] - cy;
+        float fz = ray[R_OZ * N + i] - cz;
+        float tn = ray[R_TNEAR * N + i], tf = ray[R_TFAR * N + i];
+        float b = fx * dx + fy * dy + fz * dz;      /* = -t of the closest point */
+        float lx = fx - b * dx, ly = fy - b * dy, lz = fz - b * dz;
+        float disc = r2 - (lx * lx + ly * ly + lz * lz);
+        float c = fx * fx + fy * fy + fz * fz - r2; /* > 0: the origin is outside */
+        float q = -b - copysignf(sqrtf(disc > 0.0f ? disc : 0.0f), b);
+        float t0 = c / q, t1 = q;
+        float lo = t0 < t1 ? t0 : t1, hi = t0 < t1 ? t1 : t0;
+        float r = (hi > tn && hi < tf) ? hi : -1.0f;
+        r = (lo > tn && lo < tf) ? lo : r;
+        t[i] = disc < 0.0f ? -1.0f : r;
+    }
+}
+
+/* sphere_lanes with a fixed count for Embree's usual widths. */
+static void sphere_packet(const rt_object *s, const float *ray, unsigned N,
+                          float *t)
+{
+    switch (N) {
+    case 16: sphere_lanes(s, ray, 16, t); break;
+    case 8: sphere_lanes(s, ray, 8, t); break;
+    case 4: sphere_lanes(s, ray, 4, t); break;
+    default: sphere_lanes(s, ray, N, t); break;
+    }
 }
 
 static void sphere_intersect(const struct RTCIntersectFunctionNArguments *a)
@@ -87,13 +90,15 @@ static void sphere_intersect(const struct RTCIntersectFunctionNArguments *a)
     float *ray = (float *)a->rayhit;
     float *hit = ray + 12 * N;          /* RTCHitN follows the 12 ray fields */
     unsigned *hitu = (unsigned *)hit;
+    float tv[MAXN];
 
+    if (N > MAXN)
+        return;                         /* Embree never sends wider packets */
+    sphere_packet(s, ray, N, tv);
     for (unsigned i = 0; i < N; i++) {
-        if (a->valid[i] != -1)
+        if (a->valid[i] != -1 || tv[i] < 0.0f)
             continue;
-        float t = sphere_lane(s, ray, N, i);
-        if (t < 0.0f)
-            continue;
+        float t = tv[i];
         ray[R_TFAR * N + i] = t;
         hit[H_NGX * N + i] = ray[R_OX * N + i] + t * ray[R_DX * N + i] - s->center.x;
         hit[H_NGY * N + i] = ray[R_OY * N + i] + t * ray[R_DY * N + i] - s->center.y;
@@ -111,9 +116,13 @@ static void sphere_occluded(const struct RTCOccludedFunctionNArguments *a)
     const rt_object *s = a->geometryUserPtr;
     unsigned N = a->N;
     float *ray = (float *)a->ray;
+    float tv[MAXN];
 
+    if (N > MAXN)
+        return;
+    sphere_packet(s, ray, N, tv);
     for (unsigned i = 0; i < N; i++)
-        if (a->valid[i] == -1 && sphere_lane(s, ray, N, i) >= 0.0f)
+        if (a->valid[i] == -1 && tv[i] >= 0.0f)
             ray[R_TFAR * N + i] = -INFINITY;
 }
 

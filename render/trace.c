@@ -200,10 +200,11 @@ static vec3 light_term(const rt_material *m, const hit *h, vec3 d, vec3 li,
                        vec3 ldir, float ndotl)
 {
     vec3 c = v3_scale(v3_mul(m->diffuse, li), ndotl);
+    if (v3_is_zero(m->specular))
+        return c;
     vec3 hv = v3_norm(v3_sub(ldir, d));
     float ndoth = v3_dot(h->n, hv);
-    if (ndoth > 0.0f && (m->specular.x > 0 || m->specular.y > 0 ||
-                         m->specular.z > 0))
+    if (ndoth > 0.0f)
         c = v3_add(c, v3_scale(v3_mul(m->specular, li),
                                powf(ndoth, m->hardness)));
     return c;
@@ -220,8 +221,9 @@ static void shade_direct(const rt_scene *s, const group *g, const hit *h,
     struct RTCIntersectContext ctx;
     _Alignas(64) struct RTCRay16 sr;
     _Alignas(64) int valid[PK];
-    vec3 origin[WIDE], term[PK];
-    int lane[PK];
+    vec3 origin[WIDE], term[PK], lrad[PK], ldir[PK];
+    float ndotl[PK];
+    int lane[PK], have[PK];
     int lit[WIDE];
 
     rtcInitIntersectContext(&ctx);
@@ -246,13 +248,19 @@ static void shade_direct(const rt_scene *s, const group *g, const hit *h,
                 if (d2 > 0.0f && nl > 0.0f && v3_dot(h[k].ng, ld) > 0.0f) {
                     const rt_material *mt = h[k].m;
                     vec3 li = v3_scale(l->color, l->energy / d2);
-                    vec3 t = light_term(mt, &h[k], g->d[k], li, ld, nl);
                     /* A black surface whose highlight rounds to nothing
                      * here (glass away from the highlight) gets nothing
                      * from this light, shadowed or not, and no ambient
-                     * either way: its shadow ray would change no bit. */
-                    if (!(v3_is_zero(mt->diffuse) && v3_is_zero(t))) {
-                        term[m] = t;
+                     * either way: its shadow ray would change no bit.
+                     * Other surfaces work out the term only if lit. */
+                    int known = v3_is_zero(mt->diffuse);
+                    if (known)
+                        term[m] = light_term(mt, &h[k], g->d[k], li, ld, nl);
+                    if (!known || !v3_is_zero(term[m])) {
+                        have[m] = known;
+                        lrad[m] = li;
+                        ldir[m] = ld;
+                        ndotl[m] = nl;
                         lane[m] = k;
                         lane_set(&sr, m, origin[k], ld, dist);
                         m++;
@@ -269,6 +277,9 @@ static void shade_direct(const rt_scene *s, const group *g, const hit *h,
                         continue;
                     int q = lane[j];
                     lit[q] = 1;
+                    if (!have[j])
+                        term[j] = light_term(h[q].m, &h[q], g->d[q], lrad[j],
+                                             ldir[j], ndotl[j]);
                     c[q] = v3_add(c[q], term[j]);
                 }
                 m = 0;
