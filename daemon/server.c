@@ -50,6 +50,13 @@
 /* Loop tick: timeouts and progress pacing are checked this often. */
 #define TICK_MS         100
 
+/* The workers announce every tile they finish. The loop takes those
+ * announcements at most this often, so a run of tiles reaches the clients
+ * in one pass: one wake-up of this thread and of each client in place of
+ * one per tile. With every core rendering, each wake-up is time taken from
+ * a worker (16% of a 1080p job on 2 cores before this). */
+#define WAKE_COALESCE_MS 5
+
 enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
 
 typedef struct stream {
@@ -94,6 +101,8 @@ static struct {
     config cfg;
     server_reload_fn reload;
     int ep, wake_fd, sig_fd;
+    int wake_armed;             /* wake_fd is in the epoll set */
+    int64_t wake_rearm_ms;      /* when to put it back */
     int tcp_fd, unix_fd;
     int modbus_fd;              /* passed by systemd, or -1 */
     conn *conns;
@@ -1092,6 +1101,15 @@ static int ep_add(int fd, void *tag)
 /* epoll tags for the non-connection fds */
 static char TAG_TCP, TAG_UNIX, TAG_WAKE, TAG_SIG;
 
+/* Listens to the workers' eventfd, or stops listening until rearm_ms. */
+static void wake_arm(int on, int64_t rearm_ms)
+{
+    struct epoll_event ev = {.events = on ? EPOLLIN : 0, .data.ptr = &TAG_WAKE};
+    if (epoll_ctl(S.ep, EPOLL_CTL_MOD, S.wake_fd, &ev) == 0)
+        S.wake_armed = on;
+    S.wake_rearm_ms = rearm_ms;
+}
+
 static jobs_config jobs_cfg_of(const config *c)
 {
     jobs_config jc;
@@ -1214,9 +1232,15 @@ int server_run(const config *cfg, server_reload_fn reload)
     notify_ready();
 
     int64_t last_tick = jobs_now_ms(), last_expire = 0;
+    S.wake_armed = 1;
     while (!S.stopping) {
         struct epoll_event evs[64];
-        int n = epoll_wait(S.ep, evs, 64, TICK_MS);
+        int timeout = TICK_MS;
+        if (!S.wake_armed) {
+            int64_t left = S.wake_rearm_ms - jobs_now_ms();
+            timeout = left <= 0 ? 0 : left < TICK_MS ? (int)left : TICK_MS;
+        }
+        int n = epoll_wait(S.ep, evs, 64, timeout);
         if (n < 0 && errno != EINTR) {
             log_warn("epoll_wait");
             status = EX_OSERR;
@@ -1230,6 +1254,7 @@ int server_run(const config *cfg, server_reload_fn reload)
                 accept_on(S.unix_fd, 1);
             } else if (tag == &TAG_WAKE) {
                 on_jobs_events();
+                wake_arm(0, jobs_now_ms() + WAKE_COALESCE_MS);
             } else if (tag == &TAG_SIG) {
                 struct signalfd_siginfo si;
                 while (read(S.sig_fd, &si, sizeof si) == (ssize_t)sizeof si) {
@@ -1258,6 +1283,8 @@ int server_run(const config *cfg, server_reload_fn reload)
             }
         }
         int64_t now = jobs_now_ms();
+        if (!S.wake_armed && now >= S.wake_rearm_ms)
+            wake_arm(1, 0);     /* events since then fire at once */
         if (now - last_tick >= TICK_MS) {
             on_tick(now);
             last_tick = now;
