@@ -42,7 +42,7 @@ LIBS_SYSTEMD := -lsystemd
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/shapes.c render/build.c \
               render/trace.c render/camera.c render/sphere.c
-EXRIO_SRC  := render/exrio.c render/preview.c
+EXRIO_SRC  := render/exrio.c render/exrrle.c render/preview.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c
@@ -70,9 +70,9 @@ $(B)/%.o: %.c
 	@mkdir -p $(dir $@)
 	$(CC) $(CPPFLAGS) $(CFLAGS) -c $< -o $@
 
-# The per-lane ray-sphere loop is written for the vectoriser; -O2 alone
-# vectorises only loops it can prove need no checks.
-$(B)/render/sphere.o: CFLAGS += -ftree-loop-vectorize -fvect-cost-model=dynamic
+# The per-lane ray-sphere loop and the RLE byte shuffles are written for the
+# vectoriser; -O2 alone vectorises only loops it can prove need no checks.
+$(B)/render/sphere.o $(B)/render/exrrle.o: CFLAGS += -ftree-loop-vectorize -fvect-cost-model=dynamic
 
 $(B)/librender.a: $(RENDER_OBJ)
 	rm -f $@; ar rcs $@ $^

@@ -32,6 +32,7 @@
  *    last one is kept in a thread-local buffer and quoted in our messages.
  */
 #include "render/exrio.h"
+#include "render/exrrle.h"
 
 #include <assert.h>
 #include <pthread.h>
@@ -66,6 +67,8 @@ struct exrio_encoder {
     exr_context_t ctx;          /* write context whose output is discarded */
     exr_encode_pipeline_t pipe;
     int pipe_ready;             /* pipe initialised (buffers kept between tiles) */
+    uint8_t *rle_scratch;       /* RLE (exrrle.c): 2 x the largest chunk */
+    uint8_t *rle_out;           /* RLE: exr_rle_bound of the largest chunk */
 };
 
 struct exrio_writer {
@@ -300,6 +303,16 @@ exrio_encoder *exrio_encoder_new(const exrio_info *info, char *err, size_t errle
     }
     if (declare_header(enc->ctx, info, "encoder", err, errlen) < 0)
         goto fail;
+    if (info->compression == EXRIO_COMP_RLE) {
+        size_t raw = (size_t)info->tile_w * (size_t)info->tile_h * 4 *
+                     (info->pixel_type == EXRIO_HALF ? 2 : 4);
+        enc->rle_scratch = malloc(2 * raw + EXR_RLE_SLACK);
+        enc->rle_out = malloc(exr_rle_bound(raw));
+        if (!enc->rle_scratch || !enc->rle_out) {
+            seterr(err, errlen, "encoder: out of memory");
+            goto fail;
+        }
+    }
     return enc;
 
 fail:
@@ -458,6 +471,9 @@ int exrio_encode_tile(exrio_encoder *enc, int tx, int ty, const float *rgba,
             pthread_once(&halves_once, halves_pick);
             pipe->convert_and_pack_fn = pack_half_rgba;
         }
+        /* RLE is ours (exrrle.c, ~5x faster): the library only packs */
+        if (enc->info.compression == EXRIO_COMP_RLE)
+            pipe->compress_fn = NULL;
     }
     /* No ordering to wait for and nothing to write: we only want the bytes. */
     pipe->yield_until_ready_fn = NULL;
@@ -465,6 +481,19 @@ int exrio_encode_tile(exrio_encoder *enc, int tx, int ty, const float *rgba,
     rv = exr_encoding_run(enc->ctx, 0, pipe);
     if (rv != EXR_ERR_SUCCESS)
         goto lib_fail;
+    if (enc->info.compression == EXRIO_COMP_RLE) {
+        size_t n = (size_t)pipe->packed_bytes;
+        size_t c = exr_rle_compress(pipe->packed_buffer, n, enc->rle_scratch,
+                                    enc->rle_out);
+        if (c < n) {
+            *out = enc->rle_out;
+            *outlen = c;
+        } else {
+            *out = pipe->packed_buffer;     /* stored raw */
+            *outlen = n;
+        }
+        return 0;
+    }
 
     /* The ZIP/ZIPS/PXR24/B44-float guard, sound for every compression: a
      * chunk that is not smaller than the raw data must be the raw data. */
@@ -492,6 +521,8 @@ void exrio_encoder_free(exrio_encoder *enc)
             exr_encoding_destroy(enc->ctx, &enc->pipe);
         exr_finish(&enc->ctx);
     }
+    free(enc->rle_scratch);
+    free(enc->rle_out);
     free(enc);
 }
 

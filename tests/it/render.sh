@@ -36,6 +36,11 @@ check "exrheader lists R G B A as half" sh -c "exrheader '$T_TMP/fig3.exr' |
     grep -c '^ *[RGBA], 16-bit floating-point' | grep -qx 4"
 check "exrheader: tiled 64x64, random y" sh -c "exrheader '$T_TMP/fig3.exr' |
     grep -q 'tile size 64 by 64' && exrheader '$T_TMP/fig3.exr' | grep -q 'random y'"
+# Tessera writes RLE chunks itself: the C++ library must decode every pixel
+# (exrmaketiled reads the whole image) to what OpenEXRCore reads
+check "the C++ library decodes Tessera's RLE pixels" sh -c \
+    "exrmaketiled '$T_TMP/fig3.exr' '$T_TMP/fig3-cpp.exr' >/dev/null &&
+     '$EXRCHECK' same '$T_TMP/fig3.exr' '$T_TMP/fig3-cpp.exr'"
 
 # pixels that read back are the analytic answer: a diffuse sphere seen and
 # lit head on from d = 4 gives kd * color * energy / d^2 at the centre

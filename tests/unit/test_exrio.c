@@ -1020,6 +1020,46 @@ TEST(test_png_preview)
     free(img);
 }
 
+/*
+ * Tessera writes RLE itself (render/exrrle.c). Runs of every length from 1
+ * to past the 128-byte block limit, literal stretches past 127 bytes, odd
+ * tile sizes and constant tiles must all decode through OpenEXRCore to the
+ * same halves.
+ */
+static void test_rle_blocks(void)
+{
+    const int sizes[][2] = { {64, 64}, {17, 9}, {200, 8} };
+
+    for (size_t z = 0; z < sizeof sizes / sizeof sizes[0]; z++) {
+        exrio_info info = { 451, 23, sizes[z][0], sizes[z][1], EXRIO_HALF,
+                            EXRIO_COMP_RLE };
+        size_t n = (size_t)info.width * (size_t)info.height * 4;
+        float *img = malloc(n * sizeof(float)), *back = NULL;
+        exrio_info got;
+        char err[256];
+        uint32_t s = 7;
+        size_t i = 0;
+
+        /* stretches of k equal values, then k noisy ones, k = 1, 2, ... */
+        for (int k = 1; i < n; k = k % 300 + 1) {
+            float v = half_round(0.25f + rng_unit(&s));
+            for (int j = 0; j < k && i < n; j++)
+                img[i++] = v;
+            for (int j = 0; j < k && i < n; j++)
+                img[i++] = half_round(rng_unit(&s) * 4.0f);
+        }
+        /* a constant band: whole tiles of one value */
+        for (size_t q = 0; q < n / 3; q++)
+            img[q] = 0.5f;
+        CHECK(write_image(tmp_path("rle.exr"), &info, img, 3, NULL) == 0);
+        CHECK(exrio_read(tmp_path("rle.exr"), &got, &back, err, sizeof err) == 0);
+        CHECK(back && count_differences(&info, img, back) == 0);
+        free(img);
+        free(back);
+    }
+    unlink(tmp_path("rle.exr"));
+}
+
 int main(void)
 {
     snprintf(tmpdir, sizeof tmpdir, "/tmp/test_exrio.XXXXXX");
@@ -1032,6 +1072,7 @@ int main(void)
     RUN(test_tile_rect);
     RUN(test_roundtrip_all);
     RUN(test_zip_raw_guard);
+    RUN(test_rle_blocks);
     RUN(test_two_processes);
     RUN(test_encoder_threads);
     RUN(test_missing_tile);
