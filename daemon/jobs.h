@@ -65,9 +65,11 @@ typedef struct jobs_config {
 /* Recovers the spool (every job in it comes back: finished ones stay
  * fetchable, unfinished ones are queued again and render only the tiles
  * they lack), then starts the intake thread and the workers. Events are
- * announced by writing 1 to the eventfd wake_fd. */
-int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, char *err,
-               size_t errlen);
+ * announced by writing 1 to an eventfd: wake_fd for rendered tiles, which
+ * may wait a few milliseconds to go out together, urgent_fd for the rest
+ * (accepted, rejected, started, finished). */
+int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, int urgent_fd,
+               char *err, size_t errlen);
 
 /* Stops the threads: a tile being rendered is abandoned within a pixel row
  * (it is rendered again at the next start), nothing new starts. Then

@@ -54,7 +54,8 @@
  * announcements at most this often, so a run of tiles reaches the clients
  * in one pass: one wake-up of this thread and of each client in place of
  * one per tile. With every core rendering, each wake-up is time taken from
- * a worker (16% of a 1080p job on 2 cores before this). */
+ * a worker (16% of a 1080p job on 2 cores before this). Everything else
+ * (accepted, started, finished) comes through urgent_fd, at once. */
 #define WAKE_COALESCE_MS 5
 
 enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
@@ -94,13 +95,14 @@ typedef struct conn {
     jobs_submission *pending;
     int awaiting;               /* submissions handed to intake */
     int64_t created_ms, last_rx_ms, stall_ms;
+    int64_t upload_start_ms;    /* READY sent */
     struct conn *next;
 } conn;
 
 static struct {
     config cfg;
     server_reload_fn reload;
-    int ep, wake_fd, sig_fd;
+    int ep, wake_fd, urgent_fd, sig_fd;
     int wake_armed;             /* wake_fd is in the epoll set */
     int64_t wake_rearm_ms;      /* when to put it back */
     int tcp_fd, unix_fd;
@@ -516,6 +518,7 @@ static void on_submit(conn *c, const proto_msg *m)
     c->upload_tag = m->tag;
     c->upload_total = total;
     c->upload_got = 0;
+    c->upload_start_ms = jobs_now_ms();
     c->state = C_UPLOAD;
     proto_msg r = {.type = PROTO_READY, .tag = m->tag};
     r.u.ready.upload_bytes = total;
@@ -566,6 +569,8 @@ static void on_submit_end(conn *c, const proto_msg *m)
     }
     close(c->upload_fd);
     c->upload_fd = -1;
+    log_debug("%s: upload of %" PRIu64 " bytes took %" PRId64 " ms", c->peer,
+              c->upload_total, jobs_now_ms() - c->upload_start_ms);
     jobs_submission *js = c->pending;
     c->pending = NULL;
     c->state = C_READY;
@@ -981,7 +986,8 @@ static void accept_on(int lfd, int is_unix)
 static void on_jobs_events(void)
 {
     uint64_t v;
-    ssize_t r = read(S.wake_fd, &v, sizeof v);
+    ssize_t r = read(S.urgent_fd, &v, sizeof v);
+    r = read(S.wake_fd, &v, sizeof v);
     (void)r;
     int64_t now = jobs_now_ms();
     jobs_event *e = jobs_events_take();
@@ -1099,7 +1105,7 @@ static int ep_add(int fd, void *tag)
 }
 
 /* epoll tags for the non-connection fds */
-static char TAG_TCP, TAG_UNIX, TAG_WAKE, TAG_SIG;
+static char TAG_TCP, TAG_UNIX, TAG_WAKE, TAG_URGENT, TAG_SIG;
 
 /* Listens to the workers' eventfd, or stops listening until rearm_ms. */
 static void wake_arm(int on, int64_t rearm_ms)
@@ -1205,20 +1211,22 @@ int server_run(const config *cfg, server_reload_fn reload)
     signal(SIGPIPE, SIG_IGN);
     S.sig_fd = signalfd(-1, &mask, SFD_NONBLOCK | SFD_CLOEXEC);
     S.wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+    S.urgent_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
     S.ep = epoll_create1(EPOLL_CLOEXEC);
-    if (S.sig_fd < 0 || S.wake_fd < 0 || S.ep < 0)
+    if (S.sig_fd < 0 || S.wake_fd < 0 || S.urgent_fd < 0 || S.ep < 0)
         fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
 
     jobs_config jc = jobs_cfg_of(cfg);
     notify_starting("recovering the spool");
-    if (jobs_start(S.sp, &jc, S.wake_fd, err, sizeof err) < 0)
+    if (jobs_start(S.sp, &jc, S.wake_fd, S.urgent_fd, err, sizeof err) < 0)
         fatalx(EX_SOFTWARE, "%s", err);
     if (modbus_start(&mcfg, S.modbus_fd, err, sizeof err) < 0)
         fatalx(EX_UNAVAILABLE, "%s", err);
 
     if ((S.tcp_fd >= 0 && ep_add(S.tcp_fd, &TAG_TCP) < 0) ||
         (S.unix_fd >= 0 && ep_add(S.unix_fd, &TAG_UNIX) < 0) ||
-        ep_add(S.wake_fd, &TAG_WAKE) < 0 || ep_add(S.sig_fd, &TAG_SIG) < 0)
+        ep_add(S.wake_fd, &TAG_WAKE) < 0 || ep_add(S.urgent_fd, &TAG_URGENT) < 0 ||
+        ep_add(S.sig_fd, &TAG_SIG) < 0)
         fatalx(EX_OSERR, "epoll: %s", strerror(errno));
 
     log_info("tesserad ready: %s%s%s%s, spool %s, %d workers",
@@ -1255,6 +1263,8 @@ int server_run(const config *cfg, server_reload_fn reload)
             } else if (tag == &TAG_WAKE) {
                 on_jobs_events();
                 wake_arm(0, jobs_now_ms() + WAKE_COALESCE_MS);
+            } else if (tag == &TAG_URGENT) {
+                on_jobs_events();       /* takes the tiles pending too */
             } else if (tag == &TAG_SIG) {
                 struct signalfd_siginfo si;
                 while (read(S.sig_fd, &si, sizeof si) == (ssize_t)sizeof si) {
@@ -1315,6 +1325,7 @@ int server_run(const config *cfg, server_reload_fn reload)
         close(S.tcp_fd);
     close(S.ep);
     close(S.wake_fd);
+    close(S.urgent_fd);
     close(S.sig_fd);
     spool_close(S.sp);
     free(S.tilebuf);
