@@ -71,9 +71,9 @@ typedef struct jobs_config {
 int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, int urgent_fd,
                char *err, size_t errlen);
 
-/* Stops the threads: a tile being rendered is abandoned within a pixel row
- * (it is rendered again at the next start), nothing new starts. Then
- * frees the table. */
+/* Stops the threads: a tile being rendered is abandoned within an 8x8
+ * pixel block (it is rendered again at the next start), nothing new
+ * starts. Then frees the table. */
 void jobs_stop(void);
 
 /* Settings that a reload may change. */
