@@ -54,47 +54,48 @@ static uint64_t zero_bytes(uint64_t v)
     return (v - 0x0101010101010101ull) & ~v & 0x8080808080808080ull;
 }
 
-/* Literal bytes from in[0] before the next run of MIN_RUN equal bytes
- * (or the end, or MAX_LIT). in[0] itself does not start such a run. */
-static size_t literal_length(const uint8_t *in, size_t n)
+/* The first position p >= i where a run of MIN_RUN equal bytes starts
+ * (in[p] == in[p+1] == in[p+2]), or n if there is none. */
+static size_t next_run(const uint8_t *in, size_t i, size_t n)
 {
-    size_t lim = n < MAX_LIT ? n : MAX_LIT, e = 1;
+    size_t p = i;
 
-    /* position e starts a run when in[e] == in[e+1] == in[e+2] */
-    while (e + 10 <= n && e + 8 <= lim) {
-        uint64_t a = load64(in + e), b = load64(in + e + 1), c = load64(in + e + 2);
+    while (p + 10 <= n) {
+        uint64_t a = load64(in + p), b = load64(in + p + 1), c = load64(in + p + 2);
         uint64_t z = zero_bytes((a ^ b) | (b ^ c));
         if (z)
-            return e + (size_t)(__builtin_ctzll(z) >> 3);
-        e += 8;
+            return p + (size_t)(__builtin_ctzll(z) >> 3);
+        p += 8;
     }
-    while (e < lim) {
-        if (e + 2 < n && in[e] == in[e + 1] && in[e] == in[e + 2])
-            break;
-        e++;
-    }
-    return e;
+    for (; p + 2 < n; p++)
+        if (in[p] == in[p + 1] && in[p] == in[p + 2])
+            return p;
+    return n;
 }
 
-/* Run-length codes in[0..n) into out; returns the bytes written. */
+/* Run-length codes in[0..n) into out; returns the bytes written. Each
+ * stretch up to the next run goes out as literal blocks, each run as run
+ * blocks, so every byte is looked at about once. */
 static size_t rle_blocks(const uint8_t *in, size_t n, uint8_t *out)
 {
     size_t i = 0, o = 0;
 
     while (i < n) {
-        size_t r = run_length(in + i, n - i);
-        if (r >= MIN_RUN) {
-            out[o++] = (uint8_t)(r - 1);
-            out[o++] = in[i];
-            i += r;
-        } else {
-            size_t l = literal_length(in + i, n - i);
+        size_t j = next_run(in, i, n);
+        while (i < j) {
+            size_t l = j - i < MAX_LIT ? j - i : MAX_LIT;
             out[o++] = (uint8_t)(int8_t)(-(int)l);
             /* eight at a time: both buffers have EXR_RLE_SLACK to spare */
             for (size_t k = 0; k < l; k += 8)
                 memcpy(out + o + k, in + i + k, 8);
             o += l;
             i += l;
+        }
+        if (j < n) {
+            size_t r = run_length(in + j, n - j);
+            out[o++] = (uint8_t)(r - 1);
+            out[o++] = in[j];
+            i = j + r;
         }
     }
     return o;
