@@ -11,6 +11,7 @@
 #include "tests/test.h"
 
 #include "render/exrio.h"
+#include "render/exrrle.h"
 
 #include <dirent.h>
 #include <errno.h>
@@ -1021,6 +1022,70 @@ TEST(test_png_preview)
 }
 
 /*
+ * The RLE writer on raw byte strings of every length from 0 to 400 (odd
+ * ones too, which half and float chunks never have) and of every kind of
+ * content, undone step by step as the OpenEXR format defines it: signed
+ * count blocks, then the +128 differences, then the even/odd split.
+ */
+static size_t rle_undo(const uint8_t *in, size_t len, uint8_t *out, size_t n)
+{
+    uint8_t *diff = malloc(n ? n : 1), *split = malloc(n ? n : 1);
+    size_t i = 0, o = 0;
+
+    while (i < len) {
+        int c = (int8_t)in[i++];
+        if (c < 0) {
+            for (int k = 0; k < -c && i < len && o < n; k++)
+                diff[o++] = in[i++];
+        } else if (i < len) {
+            for (int k = 0; k <= c && o < n; k++)
+                diff[o++] = in[i];
+            i++;
+        }
+    }
+    if (o == n && n > 0) {
+        split[0] = diff[0];
+        for (size_t k = 1; k < n; k++)
+            split[k] = (uint8_t)(split[k - 1] + diff[k] - 128u);
+        size_t half = (n + 1) / 2;
+        for (size_t k = 0; k < n; k++)
+            out[k] = k % 2 ? split[half + k / 2] : split[k / 2];
+    }
+    free(diff);
+    free(split);
+    return o;
+}
+
+static void test_rle_bytes(void)
+{
+    uint8_t in[400], back[400], scratch[2 * 400 + EXR_RLE_SLACK];
+    uint8_t out[sizeof in + sizeof in / 127 + 2 + EXR_RLE_SLACK];
+    uint32_t s = 11;
+    int bad = 0;
+
+    CHECK(exr_rle_bound(sizeof in) <= sizeof out);
+    for (size_t n = 0; n <= sizeof in; n++) {
+        for (int kind = 0; kind < 4; kind++) {
+            for (size_t i = 0; i < n; i++) {
+                uint32_t r = rng_next(&s);
+                in[i] = kind == 0 ? (uint8_t)r                  /* noise */
+                      : kind == 1 ? 7                           /* one value */
+                      : kind == 2 ? (uint8_t)(i / (1 + r % 5))  /* short runs */
+                      : (uint8_t)((i / 130) & 1 ? r : 3);       /* long runs, noise */
+            }
+            size_t c = exr_rle_compress(in, n, scratch, out);
+            if (c > exr_rle_bound(n) - EXR_RLE_SLACK ||
+                rle_undo(out, c, back, n) != n || memcmp(in, back, n) != 0) {
+                if (!bad++)
+                    fprintf(stderr, "  RLE of %zu bytes (kind %d) does not "
+                            "decode back\n", n, kind);
+            }
+        }
+    }
+    CHECK(bad == 0);
+}
+
+/*
  * Tessera writes RLE itself (render/exrrle.c). Runs of every length from 1
  * to past the 128-byte block limit, literal stretches past 127 bytes, odd
  * tile sizes and constant tiles must all decode through OpenEXRCore to the
@@ -1072,6 +1137,7 @@ int main(void)
     RUN(test_tile_rect);
     RUN(test_roundtrip_all);
     RUN(test_zip_raw_guard);
+    RUN(test_rle_bytes);
     RUN(test_rle_blocks);
     RUN(test_two_processes);
     RUN(test_encoder_threads);
