@@ -611,6 +611,19 @@ static void accept_event(jobs_submission *s, uint64_t id, int existing)
     pthread_mutex_unlock(&J.lock);
 }
 
+/* Active jobs that go before a job of this priority and id; J.lock held.
+ * A new job has the highest id so far: pass UINT64_MAX. */
+static uint32_t jobs_ahead(int32_t priority, uint64_t id)
+{
+    uint32_t ahead = 0;
+    for (job *q = J.head; q; q = q->next)
+        if (active(q) && q->m.id != id &&
+            (q->m.priority > priority ||
+             (q->m.priority == priority && q->m.id < id)))
+            ahead++;
+    return ahead;
+}
+
 static void intake_one(jobs_submission *s)
 {
     char err[1024];
@@ -636,14 +649,24 @@ static void intake_one(jobs_submission *s)
         reject(s, PROTO_E_INTERNAL, err);
         return;
     }
-    /* built in full, Embree BVH included: a job that runs at once then
-     * starts rendering the moment it is acknowledged */
+    /* A job that a worker will take at once is built in full, Embree BVH
+     * included, and starts rendering the moment it is acknowledged. One
+     * that will wait is only checked: its BVH is built when its turn
+     * comes, not twice, and takes no memory while it waits. */
+    pthread_mutex_lock(&J.lock);
+    int runs_now = !J.draining &&
+                   jobs_ahead(m->priority, UINT64_MAX) < (uint32_t)J.nworkers;
+    pthread_mutex_unlock(&J.lock);
     upload_map u = {m, base, size};
     rt_overrides ov = meta_overrides(m);
     rt_scene *built = NULL;
     rt_error rerr;
-    int rc = rt_scene_load((const char *)base, m->scene_size, m->scene_name,
-                           resolve_upload, &u, &ov, &built, NULL, &rerr);
+    const char *json = (const char *)base;
+    int rc = runs_now
+        ? rt_scene_load(json, m->scene_size, m->scene_name, resolve_upload, &u,
+                        &ov, &built, NULL, &rerr)
+        : rt_scene_check(json, m->scene_size, m->scene_name, resolve_upload, &u,
+                         &ov, &built, &rerr);
     munmap(base, size);
     if (rc < 0) {
         reject(s, PROTO_E_BAD_SCENE, rerr.msg);
@@ -684,13 +707,8 @@ static void intake_one(jobs_submission *s)
     insert(j);
     /* keep the built scene only for a job that a worker takes now; the
      * others build theirs when their turn comes (memory for queued jobs) */
-    uint32_t ahead = 0;
-    for (job *q = J.head; q; q = q->next)
-        if (q != j && active(q) &&
-            (q->m.priority > j->m.priority ||
-             (q->m.priority == j->m.priority && q->m.id < j->m.id)))
-            ahead++;
-    if (ahead < (uint32_t)J.nworkers && !J.draining) {
+    if (runs_now && jobs_ahead(j->m.priority, j->m.id) < (uint32_t)J.nworkers &&
+        !J.draining) {
         j->scene = built;
         built = NULL;
     }

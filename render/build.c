@@ -105,10 +105,10 @@ static int attach_object(RTCScene scn, const rt_desc *d, uint32_t i,
     return 0;
 }
 
-int rt_scene_load(const char *json, size_t len, const char *name,
-                  rt_resolve_fn resolve, void *resolve_ctx,
-                  const rt_overrides *ov, rt_scene **out,
-                  rt_load_times *times, rt_error *err)
+static int load(const char *json, size_t len, const char *name,
+                rt_resolve_fn resolve, void *resolve_ctx,
+                const rt_overrides *ov, int build, rt_scene **out,
+                rt_load_times *times, rt_error *err)
 {
     rt_scene *s = NULL;
     double t0 = now(), t1;
@@ -129,6 +129,10 @@ int rt_scene_load(const char *json, size_t len, const char *name,
     if (scene_parse(json, len, name, resolve, resolve_ctx, ov, &s->d, err) < 0)
         goto fail;
     t1 = now();
+    if (!build) {
+        *out = s;
+        return 0;
+    }
 
     s->scn = rtcNewScene(device);
     if (!s->scn) {
@@ -156,6 +160,21 @@ int rt_scene_load(const char *json, size_t len, const char *name,
 fail:
     rt_scene_free(s);
     return -1;
+}
+
+int rt_scene_load(const char *json, size_t len, const char *name,
+                  rt_resolve_fn resolve, void *resolve_ctx,
+                  const rt_overrides *ov, rt_scene **out,
+                  rt_load_times *times, rt_error *err)
+{
+    return load(json, len, name, resolve, resolve_ctx, ov, 1, out, times, err);
+}
+
+int rt_scene_check(const char *json, size_t len, const char *name,
+                   rt_resolve_fn resolve, void *resolve_ctx,
+                   const rt_overrides *ov, rt_scene **out, rt_error *err)
+{
+    return load(json, len, name, resolve, resolve_ctx, ov, 0, out, NULL, err);
 }
 
 void rt_scene_free(rt_scene *s)

@@ -65,6 +65,16 @@ int rt_scene_load(const char *json, size_t len, const char *name,
                   const rt_overrides *ov, rt_scene **out,
                   rt_load_times *times, rt_error *err);
 
+/*
+ * rt_scene_load without the Embree BVH: parses and validates the scene,
+ * attachments included, with the same errors. The scene it gives answers
+ * rt_scene_width() and its kind but must not be rendered; free it with
+ * rt_scene_free. For checking a job that will wait in a queue.
+ */
+int rt_scene_check(const char *json, size_t len, const char *name,
+                   rt_resolve_fn resolve, void *resolve_ctx,
+                   const rt_overrides *ov, rt_scene **out, rt_error *err);
+
 /* Frees a scene; NULL is a no-op. No thread may be rendering it. */
 void rt_scene_free(rt_scene *s);
 
