@@ -682,6 +682,23 @@ def mib(kb):
     return '%.0f' % (kb / 1024.0)
 
 
+def head(L, *cols):
+    """A Markdown table's header row and its separator."""
+    L.append(row(*cols))
+    L.append('|' + '---|' * len(cols))
+
+
+def row(*cells):
+    return '| ' + ' | '.join(cells) + ' |'
+
+
+def speedup_txt(t, p):
+    """POV-Ray wall / Tessera wall of two run records, or a dash."""
+    if not (t and p):
+        return '—'
+    return '%.2fx' % (p['wall']['median'] / t['wall']['median'])
+
+
 def rays_txt(r):
     return '%.2f / %.2f / %.2f / %.2f' % tuple(
         r['rays'][k] * 1e-6 for k in ('camera', 'shadow', 'reflection',
@@ -707,8 +724,7 @@ def report(res):
     if res.get('targets'):
         L.append('### Targets')
         L.append('')
-        L.append('| target | measured | met |')
-        L.append('|---|---|---|')
+        head(L, 'target', 'measured', 'met')
         for t in res['targets']:
             L.append('| %s | %s | %s |' % (
                 t['target'], t['text'],
@@ -729,10 +745,9 @@ def report(res):
              'render (trace) phase. Speed-up = POV-Ray wall / Tessera wall; '
              '"per ray" divides each wall time by its camera rays first.')
     L.append('')
-    L.append('| scene | renderer | runs | wall s | load | build | render | '
-             'encode | rays (M) c / s / rl / rr | Mrays/s | peak RSS MiB | '
-             'speed-up (per ray) |')
-    L.append('|---|---|---|---|---|---|---|---|---|---|---|---|')
+    head(L, 'scene', 'renderer', 'runs', 'wall s', 'load', 'build', 'render',
+         'encode', 'rays (M) c / s / rl / rr', 'Mrays/s', 'peak RSS MiB',
+         'speed-up (per ray)')
     for c in res.get('compare', []):
         for who, name in (('tessera', 'Tessera'), ('pov', 'POV-Ray')):
             s = c[who]
@@ -766,8 +781,7 @@ def report(res):
                  'quality: %.3f s.' % (pr['build_s'], pr['build_plain_s'],
                                        pr['build_low_s']))
         L.append('')
-        L.append('| mode | threads | BVH | Mrays/s median | best |')
-        L.append('|---|---|---|---|---|')
+        head(L, 'mode', 'threads', 'BVH', 'Mrays/s median', 'best')
         for r in pr['runs']:
             L.append('| %s | %d | %s | %.2f | %.2f |' % (
                 r['mode'], r['threads'], '%s, %s' % (
@@ -793,51 +807,43 @@ def report(res):
         L.append('### Scaling with pixels (%s, %d threads)'
                  % (sp['scene'], m['nproc']))
         L.append('')
-        L.append('| pixels | Tessera wall s | Tessera render s | Mrays/s | '
-                 'POV-Ray wall s | speed-up |')
-        L.append('|---|---|---|---|---|---|')
+        head(L, 'pixels', 'Tessera wall s', 'Tessera render s', 'Mrays/s',
+             'POV-Ray wall s', 'speed-up')
         for r in sp['rows']:
             t, p = r['tessera'], r.get('pov')
-            L.append('| %dx%d | %s | %s | %s | %s | %s |' % (
-                r['width'], r['height'], wall_txt(t and t['wall']),
-                f3(t and t['render_wall']),
-                '%.1f' % t['mrays_per_s'] if t else '—',
-                wall_txt(p and p['wall']),
-                '%.2fx' % (p['wall']['median'] / t['wall']['median'])
-                if t and p else '—'))
+            L.append(row('%dx%d' % (r['width'], r['height']),
+                         wall_txt(t and t['wall']), f3(t and t['render_wall']),
+                         '%.1f' % t['mrays_per_s'] if t else '—',
+                         wall_txt(p and p['wall']), speedup_txt(t, p)))
         L.append('')
     st = res.get('scale_triangles')
     if st:
         L.append('### Scaling with triangles (%s)' % st['scene'])
         L.append('')
-        L.append('| triangles | Tessera wall s | load | build | render | '
-                 'peak RSS MiB | POV-Ray wall s (parse) | speed-up |')
-        L.append('|---|---|---|---|---|---|---|---|')
+        head(L, 'triangles', 'Tessera wall s', 'load', 'build', 'render',
+             'peak RSS MiB', 'POV-Ray wall s (parse)', 'speed-up')
         for r in st['rows']:
             t, p = r['tessera'], r.get('pov')
             tris = t['triangles'] if t else r['triangles_wanted']
-            L.append('| %s | %s | %s | %s | %s | %s | %s | %s |' % (
+            L.append(row(
                 '{:,}'.format(tris), wall_txt(t and t['wall']),
                 f3(t and t['load']), f3(t and t['build']),
                 f3(t and t['render_wall']), mib(t['rss_kb']) if t else '—',
                 '%s (%.2f)' % (wall_txt(p['wall']), p['load']) if p else '—',
-                '%.2fx' % (p['wall']['median'] / t['wall']['median'])
-                if t and p else '—'))
+                speedup_txt(t, p)))
         L.append('')
     sc = res.get('scale_threads')
     if sc:
         L.append('### Scaling with threads (%s)' % sc['scene'])
         L.append('')
-        L.append('| scene | threads | Tessera wall s | render s | Mrays/s | '
-                 'POV-Ray wall s |')
-        L.append('|---|---|---|---|---|---|')
+        head(L, 'scene', 'threads', 'Tessera wall s', 'render s', 'Mrays/s',
+             'POV-Ray wall s')
         for r in sc['rows']:
             t, p = r['tessera'], r.get('pov')
-            L.append('| %s | %d | %s | %s | %s | %s |' % (
-                r['scene'], r['threads'], wall_txt(t and t['wall']),
-                f3(t and t['render_wall']),
-                '%.1f' % t['mrays_per_s'] if t else '—',
-                wall_txt(p and p['wall'])))
+            L.append(row(r['scene'], '%d' % r['threads'],
+                         wall_txt(t and t['wall']), f3(t and t['render_wall']),
+                         '%.1f' % t['mrays_per_s'] if t else '—',
+                         wall_txt(p and p['wall'])))
         L.append('')
 
     d = res.get('daemon')
@@ -848,9 +854,8 @@ def report(res):
                  'stream, write) against `tesserad render` of the same '
                  'frame, alternating, wall seconds.')
         L.append('')
-        L.append('| scene | one-shot s | through the daemon s | overhead '
-                 '(of medians) | overhead (of minima) |')
-        L.append('|---|---|---|---|---|')
+        head(L, 'scene', 'one-shot s', 'through the daemon s',
+             'overhead (of medians)', 'overhead (of minima)')
         for r in d.get('end_to_end', []):
             L.append('| %s | %s | %s | %s | %s |' % (
                 r['label'], wall_txt(r['oneshot']), wall_txt(r['daemon']),
