@@ -77,6 +77,23 @@ static int syntax(scan *sc)
     return -1;
 }
 
+/* After a member or an element: 1 on ',' (another follows), 0 on close
+ * (consumed), -1 on anything else. */
+static int next_or_close(scan *sc, char close)
+{
+    ws(sc);
+    if (sc->pos >= sc->len)
+        return syntax(sc);
+    if (sc->doc[sc->pos] == ',') {
+        sc->pos++;
+        return 1;
+    }
+    if (sc->doc[sc->pos] != close)
+        return syntax(sc);
+    sc->pos++;
+    return 0;
+}
+
 static void put_utf8(sstr *out, uint32_t cp)
 {
     uint8_t b[4];
@@ -282,17 +299,11 @@ static int object(scan *sc, enum scan_kind kind)
                               ? K_OBJECTS : K_ANY) < 0) {
             return -1;
         }
-        ws(sc);
-        if (sc->pos >= sc->len)
-            return syntax(sc);
-        if (sc->doc[sc->pos] == ',') {
-            sc->pos++;
-            continue;
-        }
-        if (sc->doc[sc->pos] != '}')
-            return syntax(sc);
-        sc->pos++;
-        break;
+        int more = next_or_close(sc, '}');
+        if (more < 0)
+            return -1;
+        if (!more)
+            break;
     }
     if (kind == K_OBJECT && is_mesh && have_file && file.len > 0)
         return add_name(sc, &file, file_at);
@@ -314,17 +325,9 @@ static int array(scan *sc, enum scan_kind kind)
             sc->index = i;
         if (value(sc, kind == K_OBJECTS ? K_OBJECT : K_ANY) < 0)
             return -1;
-        ws(sc);
-        if (sc->pos >= sc->len)
-            return syntax(sc);
-        if (sc->doc[sc->pos] == ',') {
-            sc->pos++;
-            continue;
-        }
-        if (sc->doc[sc->pos] != ']')
-            return syntax(sc);
-        sc->pos++;
-        return 0;
+        int more = next_or_close(sc, ']');
+        if (more <= 0)
+            return more;
     }
 }
 
