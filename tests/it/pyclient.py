@@ -282,6 +282,16 @@ class Conn:
                                            TYPE_LIMITS[mtype]))
         return mtype, tag, self.recv_exact(length)
 
+    def reply(self, tag, request):
+        """The next frame, which must answer tag; ERROR is raised."""
+        mtype, rtag, p = self.recv_frame()
+        if rtag != tag:
+            raise ProtocolError('%s with tag %d, %s had %d'
+                                % (TYPE_NAMES[mtype], rtag, request, tag))
+        if mtype == ERROR:
+            raise decode_error(p, rtag)
+        return mtype, p
+
     def hello(self, tag=1, vmin=1, vmax=1):
         """Handshake; returns (version, software)."""
         self.send(HELLO, tag, hello_payload(vmin, vmax))
@@ -767,12 +777,7 @@ def cmd_submit(args):
             conn.hello()
             tag = 2
             conn.send(SUBMIT, tag, payload)
-            mtype, rtag, p = conn.recv_frame()
-            if rtag != tag:
-                raise ProtocolError('%s with tag %d, SUBMIT had %d'
-                                    % (TYPE_NAMES[mtype], rtag, tag))
-            if mtype == ERROR:
-                raise decode_error(p, rtag)
+            mtype, p = conn.reply(tag, 'SUBMIT')
             if mtype == READY:
                 n = decode_ready(p)
                 if n != total:
@@ -786,12 +791,7 @@ def cmd_submit(args):
                 conn.send(SUBMIT_END, tag)
                 log(args, 'uploaded %d bytes (%d attachments)'
                     % (offset, len(atts)))
-                mtype, rtag, p = conn.recv_frame()
-                if rtag != tag:
-                    raise ProtocolError('%s with tag %d, SUBMIT had %d'
-                                        % (TYPE_NAMES[mtype], rtag, tag))
-                if mtype == ERROR:
-                    raise decode_error(p, rtag)
+                mtype, p = conn.reply(tag, 'SUBMIT')
                 if mtype != ACCEPTED:
                     raise ProtocolError('expected ACCEPTED, got %s'
                                         % TYPE_NAMES[mtype])
