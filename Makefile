@@ -124,7 +124,7 @@ check-san:
 	sh tests/run.sh build-san
 
 # bench/: the Embree probe and the mesh converter for POV-Ray
-$(B)/bench-probe: $(B)/bench/probe.o
+$(B)/bench-probe: $(B)/bench/probe.o $(B)/render/sphere.o
 	$(CC) $(LDFLAGS) -o $@ $^ -lembree3 -ljansson -lm
 $(B)/bench-tmsh2pov: $(B)/bench/tmsh2pov.o
 	$(CC) $(LDFLAGS) -o $@ $^

@@ -25,8 +25,10 @@
  * and best rays per second and the hit count (equal across modes: a check
  * that every mode traced the same rays).
  *
- * Owns nothing of Tessera's: it reads the files itself, so it measures
- * Embree and nothing else.
+ * Owns nothing of Tessera's but its sphere test: it reads the files
+ * itself and measures Embree. The sphere is Tessera's user geometry
+ * (render/sphere.c), as in the renderer; Embree's own sphere points would
+ * cost every packet ~30 ns a ray and make the ceiling a floor.
  */
 #include <errno.h>
 #include <math.h>
@@ -44,6 +46,8 @@
 
 #include <embree3/rtcore.h>
 #include <jansson.h>
+
+#include "render/rt.h"
 
 #define PROBE_MAX_THREADS 256
 #define PROBE_MAX_REPS 99
@@ -211,6 +215,9 @@ static RTCGeometry make_plane(RTCDevice dev, json_t *o, uint64_t *ntris)
     return g;
 }
 
+/* The scene's one sphere, as Tessera builds it; it outlives the scenes. */
+static rt_object the_sphere;
+
 static RTCGeometry make_sphere(RTCDevice dev, json_t *o)
 {
     double c[3] = {0, 0, 0};
@@ -218,13 +225,12 @@ static RTCGeometry make_sphere(RTCDevice dev, json_t *o)
         vec(o, "center", c);
     if (json_object_get(o, "transform"))
         die("%s", "a sphere with a transform is not supported");
-    RTCGeometry g = rtcNewGeometry(dev, RTC_GEOMETRY_TYPE_SPHERE_POINT);
-    float *p = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
-                                       RTC_FORMAT_FLOAT4, 16, 1);
-    p[0] = (float)c[0];
-    p[1] = (float)c[1];
-    p[2] = (float)c[2];
-    p[3] = (float)num(o, "radius", 1);
+    the_sphere.kind = RT_OBJ_SPHERE;
+    the_sphere.center = v3((float)c[0], (float)c[1], (float)c[2]);
+    the_sphere.radius = (float)num(o, "radius", 1);
+    RTCGeometry g = sphere_geometry(dev, &the_sphere);
+    if (!g)
+        die("%s", "cannot create the sphere");
     return g;
 }
 
