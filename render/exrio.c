@@ -481,29 +481,22 @@ int exrio_encode_tile(exrio_encoder *enc, int tx, int ty, const float *rgba,
     rv = exr_encoding_run(enc->ctx, 0, pipe);
     if (rv != EXR_ERR_SUCCESS)
         goto lib_fail;
+    const uint8_t *cbuf = pipe->compressed_buffer;
+    size_t clen = (size_t)pipe->compressed_bytes;
     if (enc->info.compression == EXRIO_COMP_RLE) {
-        size_t n = (size_t)pipe->packed_bytes;
-        size_t c = exr_rle_compress(pipe->packed_buffer, n, enc->rle_scratch,
-                                    enc->rle_out);
-        if (c < n) {
-            *out = enc->rle_out;
-            *outlen = c;
-        } else {
-            *out = pipe->packed_buffer;     /* stored raw */
-            *outlen = n;
-        }
-        return 0;
+        cbuf = enc->rle_out;
+        clen = exr_rle_compress(pipe->packed_buffer, (size_t)pipe->packed_bytes,
+                                enc->rle_scratch, enc->rle_out);
     }
 
     /* The ZIP/ZIPS/PXR24/B44-float guard, sound for every compression: a
      * chunk that is not smaller than the raw data must be the raw data. */
-    if (!pipe->compressed_buffer || pipe->compressed_bytes == 0 ||
-        pipe->compressed_bytes >= pipe->packed_bytes) {
+    if (!cbuf || clen == 0 || clen >= pipe->packed_bytes) {
         *out = pipe->packed_buffer;
         *outlen = (size_t)pipe->packed_bytes;
     } else {
-        *out = pipe->compressed_buffer;
-        *outlen = pipe->compressed_bytes;
+        *out = cbuf;
+        *outlen = clen;
     }
     return 0;
 
