@@ -68,8 +68,8 @@ int rt_scene_load(const char *json, size_t len, const char *name,
 /*
  * rt_scene_load without the Embree BVH: parses and validates the scene,
  * attachments included, with the same errors. The scene it gives answers
- * rt_scene_width() and its kind but must not be rendered; free it with
- * rt_scene_free. For checking a job that will wait in a queue.
+ * rt_scene_width() and the other queries below but must not be rendered;
+ * free it with rt_scene_free. For checking a job that will wait in a queue.
  */
 int rt_scene_check(const char *json, size_t len, const char *name,
                    rt_resolve_fn resolve, void *resolve_ctx,
