@@ -251,6 +251,18 @@ static void finish(job *j, uint8_t state, const char *msg)
     push_changed(j);
 }
 
+/* An ended job keeps its tiles and record for the retention time, but no
+ * longer needs its upload: the file goes back to the spool for the next
+ * upload to overwrite. Called without J.lock, after the final state was
+ * saved (a crash in between must not leave a queued job without its
+ * scene), and never while a worker maps the file (j->loading). */
+static void drop_upload(const job *j)
+{
+    char path[PATH_MAX + 64];
+    spool_upload_path(J.sp, j->m.id, path, sizeof path);
+    spool_upload_drop(J.sp, path);
+}
+
 /* --- recovery ------------------------------------------------------- */
 
 static void recover_one(void *ctx, const spool_meta *m)
@@ -459,7 +471,6 @@ static void *worker_main(void *arg)
                 if (active(j)) {
                     log_warnx("job %" PRIu64 " failed: %s", j->m.id, rerr.msg);
                     finish(j, PROTO_JOB_FAILED, rerr.msg);
-                    save = 1;
                 }
             } else if (!active(j)) {
                 rt_scene_free(s);   /* cancelled while loading */
@@ -469,10 +480,14 @@ static void *worker_main(void *arg)
                 push_changed(j);
                 pthread_cond_broadcast(&J.work);
             }
+            /* ended now or while loading: a cancel left the upload to us */
+            int ended = !active(j);
             J.busy--;
-            if (save) {
+            if (save || ended) {
                 pthread_mutex_unlock(&J.lock);
                 save_meta(j);
+                if (ended)
+                    drop_upload(j);
                 pthread_mutex_lock(&J.lock);
             }
             unref(j);
@@ -567,6 +582,8 @@ static void *worker_main(void *arg)
             }
             if (save)
                 save_meta(j);
+            if (save && !active(j))
+                drop_upload(j);     /* it ended here: done or failed */
             rt_scene_free(drop);
             pthread_mutex_lock(&J.lock);
         }
@@ -583,7 +600,7 @@ static void *worker_main(void *arg)
 static void reject(jobs_submission *s, uint16_t code, const char *msg)
 {
     jobs_event *e = calloc(1, sizeof *e);
-    unlink(s->upload_path);
+    spool_upload_drop(J.sp, s->upload_path);
     if (!e)
         return;
     e->kind = JOBS_EV_REJECTED;
@@ -632,7 +649,7 @@ static void intake_one(jobs_submission *s)
     /* limits and resubmissions first: no work for a refused job */
     uint64_t same = jobs_find_token(m->owner, m->client_token);
     if (same) {
-        unlink(s->upload_path);
+        spool_upload_drop(J.sp, s->upload_path);
         accept_event(s, same, 1);
         return;
     }
@@ -828,6 +845,8 @@ int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, int urgent_fd,
             finish(j, PROTO_JOB_DONE, NULL);
             save_meta(j);
         }
+        if (!active(j))
+            drop_upload(j);         /* ended before this start */
     }
     J.workers = calloc((size_t)cfg->workers, sizeof *J.workers);
     if (!J.workers) {
@@ -1037,11 +1056,14 @@ int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
         drop = j->scene;
         j->scene = NULL;
     }
+    int loading = j->loading;       /* then the loader drops the upload */
     j->refs++;
     *state = j->m.state;
     pthread_mutex_unlock(&J.lock);
     rt_scene_free(drop);
     save_meta(j);
+    if (!loading)
+        drop_upload(j);
     log_info("job %" PRIu64 " cancelled: %s", id, why);
     pthread_mutex_lock(&J.lock);
     unref(j);

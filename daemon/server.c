@@ -423,7 +423,7 @@ static void upload_reset(conn *c)
         c->upload_fd = -1;
     }
     if (c->pending) {
-        unlink(c->pending->upload_path);
+        spool_upload_drop(S.sp, c->pending->upload_path);
         free(c->pending);
         c->pending = NULL;
     }
@@ -506,7 +506,7 @@ static void on_submit(conn *c, const proto_msg *m)
     js->conn_id = c->id;
     js->tag = m->tag;
     js->stream_flags = sb->flags;
-    c->upload_fd = spool_upload_create(S.sp, js->upload_path,
+    c->upload_fd = spool_upload_create(S.sp, total, js->upload_path,
                                        sizeof js->upload_path, err, sizeof err);
     if (c->upload_fd < 0) {
         free(js);
@@ -567,8 +567,15 @@ static void on_submit_end(conn *c, const proto_msg *m)
         fatal_error(c, m->tag, PROTO_E_BAD_REQUEST, msg);
         return;
     }
-    close(c->upload_fd);
+    int rc = spool_upload_end(c->upload_fd, c->upload_total);
     c->upload_fd = -1;
+    if (rc < 0) {
+        log_warn("upload to the spool");
+        upload_reset(c);
+        fatal_error(c, m->tag, PROTO_E_INTERNAL, "the spool cannot take "
+                    "the upload (disk full?)");
+        return;
+    }
     log_debug("%s: upload of %" PRIu64 " bytes took %" PRId64 " ms", c->peer,
               c->upload_total, jobs_now_ms() - c->upload_start_ms);
     jobs_submission *js = c->pending;

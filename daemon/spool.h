@@ -3,7 +3,8 @@
  *
  * Layout under the spool folder:
  *   next-id              the next job id (text), replaced atomically
- *   tmp/                 uploads in progress (emptied at start)
+ *   tmp/                 uploads in progress, and upload files no job needs
+ *                        any more kept for reuse (emptied at start)
  *   jobs/<id>/meta.json  the job's settings and state, replaced atomically
  *   jobs/<id>/upload     the scene JSON followed by its attachments
  *   jobs/<id>/tiles      append-only log of encoded tiles (with CRCs)
@@ -58,10 +59,21 @@ const char *spool_dir(const spool *sp);
  * across restarts). Returns 0 on failure (ids start at 1). */
 uint64_t spool_next_id(spool *sp, char *err, size_t errlen);
 
-/* A new upload file under tmp/: returns an fd open for writing and stores
- * its path in path[len]. -1 on failure. */
-int spool_upload_create(spool *sp, char *path, size_t len, char *err,
-                        size_t errlen);
+/* An upload file under tmp/ for size bytes: returns an fd open for writing
+ * at offset 0 and stores its path in path[len]; -1 on failure. The file
+ * may be a reused one that still holds old bytes: write the upload from
+ * the start, then end it with spool_upload_end. */
+int spool_upload_create(spool *sp, uint64_t size, char *path, size_t len,
+                        char *err, size_t errlen);
+
+/* Cuts the upload file to the size bytes written and closes fd. 0, or -1
+ * with errno set. */
+int spool_upload_end(int fd, uint64_t size);
+
+/* Done with an upload file (one under tmp/ or a job's, once the job has
+ * ended): keeps it for a later upload to overwrite, or removes it. Nobody
+ * may have it open or mapped. */
+void spool_upload_drop(spool *sp, const char *path);
 
 /*
  * Makes the job durable: moves the upload file (scene + attachments, all

@@ -86,6 +86,11 @@ done
 check "each of the 20 images is bit-identical to its one-shot render" [ "$bad" -eq 0 ]
 check "list shows the 20 jobs done" sh -c \
     "[ \$('$TESSERA' --json list | grep -c '\"state\":\"done\"') -eq 20 ]"
+check "a finished job keeps its tiles but not its upload" sh -c \
+    "[ -z \"\$(ls '$D_SPOOL'/jobs/*/upload 2>/dev/null)\" ] &&
+     [ \$(ls '$D_SPOOL'/jobs/*/tiles | wc -l) -eq 20 ]"
+check "a few upload files wait in the spool for reuse, no more" sh -c \
+    "n=\$(ls '$D_SPOOL'/tmp | grep -c '^free-'); [ \$n -ge 1 ] && [ \$n -le 4 ]"
 stop_daemon
 
 # --- cancel, priorities, list and status (one worker: a clear order) --------
@@ -118,6 +123,7 @@ check "status says cancelled" sh -c "[ \"\$('$TESSERA' --json status $d | python
     'import json,sys; print(json.load(sys.stdin)[\"state\"])')\" = cancelled ]"
 check_fails "wait on a cancelled job exits 2" 2 "cancel" "$TESSERA" wait "$d"
 check_fails "cancel it again: already cancelled" 65 "already cancelled" "$TESSERA" cancel "$d"
+check "a cancelled job's upload leaves the job" sh -c "[ ! -e '$D_SPOOL/jobs/$d/upload' ]"
 check_fails "status of an unknown job" 66 "no job 999" "$TESSERA" status 999
 total=$("$TESSERA" --json list | wc -l)
 check "list shows all four jobs" [ "$total" -eq 4 ]

@@ -1,8 +1,9 @@
 /*
  * test_spool.c -- the spool keeps what it promised: committed jobs come
  * back with their metadata, ids never repeat, tiles survive with their
- * bytes and ray counts, and a torn last record (a kill mid-append) is cut
- * off without losing the tiles before it.
+ * bytes and ray counts, a torn last record (a kill mid-append) is cut
+ * off without losing the tiles before it, and upload files no longer
+ * needed are reused whole, old bytes cut off.
  */
 #include <fcntl.h>
 #include <stdio.h>
@@ -42,11 +43,12 @@ static void make_meta(spool_meta *m, uint64_t id)
 static int write_upload(spool *sp, char *path, size_t len)
 {
     char err[256];
-    int fd = spool_upload_create(sp, path, len, err, sizeof err);
+    int fd = spool_upload_create(sp, 8, path, len, err, sizeof err);
     if (fd < 0)
         return -1;
     int rc = write(fd, "{}\n  abc", 8) == 8 ? 0 : -1;
-    close(fd);
+    if (spool_upload_end(fd, 8) < 0)
+        rc = -1;
     return rc;
 }
 
@@ -177,6 +179,87 @@ TEST(tiles_survive_and_torn_tail_is_cut)
     spool_close(sp);
 }
 
+/* An upload file of size bytes (filled with c) made and ended; its inode. */
+static ino_t upload_of(spool *sp, uint64_t size, int c, char *path, size_t len)
+{
+    char err[256], buf[4096];
+    struct stat st;
+    int fd = spool_upload_create(sp, size, path, len, err, sizeof err);
+    CHECK(fd >= 0);
+    if (fd < 0)
+        return 0;
+    memset(buf, c, sizeof buf);
+    for (uint64_t off = 0; off < size;) {
+        size_t n = size - off < sizeof buf ? (size_t)(size - off) : sizeof buf;
+        CHECK(write(fd, buf, n) == (ssize_t)n);
+        off += n;
+    }
+    CHECK(spool_upload_end(fd, size) == 0);
+    CHECK(stat(path, &st) == 0 && (uint64_t)st.st_size == size);
+    return st.st_ino;
+}
+
+static int tmp_files(void)
+{
+    char p[300];
+    snprintf(p, sizeof p, "ls '%s/tmp' | wc -l", dir);
+    FILE *f = popen(p, "r");
+    int n = -1;
+    if (f) {
+        if (fscanf(f, "%d", &n) != 1)
+            n = -1;
+        pclose(f);
+    }
+    return n;
+}
+
+TEST(upload_files_are_reused)
+{
+    char err[512], a[600], b[600], c[600];
+    spool *sp = spool_open(dir, err, sizeof err);
+    CHECK(sp);
+    if (!sp)
+        return;
+    CHECK(tmp_files() == 0);
+
+    /* a big file dropped comes back for a smaller upload, cut to size */
+    ino_t big = upload_of(sp, 10000, 'x', a, sizeof a);
+    ino_t small = upload_of(sp, 100, 'y', b, sizeof b);
+    spool_upload_drop(sp, a);
+    spool_upload_drop(sp, b);
+    CHECK(access(a, F_OK) != 0 && access(b, F_OK) != 0);
+    CHECK(tmp_files() == 2);
+    CHECK(upload_of(sp, 5000, 'z', c, sizeof c) == big);   /* best fit */
+    FILE *f = fopen(c, "rb");
+    char got[6000];
+    size_t n = f ? fread(got, 1, sizeof got, f) : 0;
+    if (f)
+        fclose(f);
+    CHECK(n == 5000 && got[0] == 'z' && got[4999] == 'z');
+    /* none fits: the largest there is grows */
+    CHECK(upload_of(sp, 200, 'w', a, sizeof a) == small);
+    CHECK(tmp_files() == 2);
+    spool_upload_drop(sp, a);
+    spool_upload_drop(sp, c);
+
+    /* the pool holds a few files; more are removed */
+    char p[8][600];
+    for (int i = 0; i < 8; i++)
+        upload_of(sp, 64, 'a' + i, p[i], sizeof p[i]);
+    CHECK(tmp_files() == 8);
+    for (int i = 0; i < 8; i++)
+        spool_upload_drop(sp, p[i]);
+    int left = tmp_files();
+    CHECK(left >= 1 && left < 8);
+    spool_upload_drop(sp, "/nonexistent/upload");   /* harmless */
+    spool_close(sp);
+
+    /* emptied at the next start */
+    sp = spool_open(dir, err, sizeof err);
+    CHECK(sp && tmp_files() == 0);
+    spool_close(sp);
+}
+
 int main(void)
 {
     snprintf(dir, sizeof dir, "/tmp/tessera-spool-test.XXXXXX");
@@ -185,6 +268,7 @@ int main(void)
     log_init(LOG_LEVEL_ERROR, 0);
     RUN(commit_and_scan);
     RUN(tiles_survive_and_torn_tail_is_cut);
+    RUN(upload_files_are_reused);
     char cmd[300];
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
     if (system(cmd) != 0)
