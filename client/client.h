@@ -189,6 +189,14 @@ const char *net_where(const net_conn *c);
  */
 int net_send(net_conn *c, const proto_msg *m, client_err *e);
 
+/* Whether c can pass open files (the Unix socket, protocol version 2). */
+int net_can_pass_files(const net_conn *c);
+
+/* Like net_send, with the descriptors fds[n] passed along (SCM_RIGHTS):
+ * a SUBMIT with FILES (PROTOCOL.md 5.3). */
+int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
+                   client_err *e);
+
 /*
  * Receives one frame, waiting up to timeout_ms (-1: forever). Returns 1
  * with *m filled (views valid until the next net_recv on c), 0 on timeout,

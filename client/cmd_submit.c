@@ -75,15 +75,30 @@ static int upload(net_conn *c, submission *sb, uint64_t total, client_err *e)
  * it, then ACCEPTED. Returns 0 with sb->accepted filled. */
 static int submit_once(net_conn *c, submission *sb, client_err *e)
 {
+    const scene_upload *sc = sb->scene;
     proto_msg r;
+    int rc;
 
+    /* on the local socket the server reads the meshes from our open
+     * files: only the scene JSON travels */
+    int files = sc->natt > 0 && net_can_pass_files(c);
     sb->msg.tag = net_tag(c);
-    if (net_send(c, &sb->msg, e) < 0)
+    sb->msg.u.submit.flags &= ~PROTO_SUBMIT_FILES;
+    if (files) {
+        int fds[PROTO_MAX_ATTACHMENTS];
+        for (uint32_t i = 0; i < sc->natt; i++)
+            fds[i] = sc->att[i].fd;
+        sb->msg.u.submit.flags |= PROTO_SUBMIT_FILES;
+        rc = net_send_files(c, &sb->msg, fds, sc->natt, e);
+    } else {
+        rc = net_send(c, &sb->msg, e);
+    }
+    if (rc < 0)
         return e->lost ? why_closed(c, sb->msg.tag, e) : -1;
     if (net_await(c, sb->msg.tag, &r, CLIENT_REPLY_MS, e) < 0)
         return -1;
     if (r.type == PROTO_READY) {
-        uint64_t total = scene_upload_size(sb->scene);
+        uint64_t total = files ? sc->json_len : scene_upload_size(sc);
         if (r.u.ready.upload_bytes != total) {
             client_err_set(e, EX_PROTOCOL, "%s: protocol error: READY for %"
                            PRIu64 " bytes, the manifest says %" PRIu64,

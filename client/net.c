@@ -36,6 +36,8 @@
 
 struct net_conn {
     int fd;
+    int is_unix;
+    uint16_t version;           /* chosen by the server in HELLO_OK */
     uint8_t *rbuf;
     size_t roff, rlen, rcap;    /* undecoded bytes are [roff, rlen) */
     size_t last;                /* size of the frame handed out last */
@@ -307,13 +309,14 @@ net_conn *net_open(const net_addr *a, client_err *e)
         goto fail;
     }
     c->rcap = RBUF_INITIAL;
+    c->is_unix = a->is_unix;
     c->fd = a->is_unix ? connect_unix(a, e) : connect_tcp(a, e);
     if (c->fd < 0)
         goto fail;
 
     memset(&m, 0, sizeof m);
     m.type = PROTO_HELLO;
-    m.u.hello.min_version = PROTO_VERSION;
+    m.u.hello.min_version = PROTO_VERSION_MIN;
     m.u.hello.max_version = PROTO_VERSION;
     m.u.hello.auth_method = PROTO_AUTH_NONE;
     m.u.hello.software = proto_str_from(CLIENT_SOFTWARE);
@@ -325,12 +328,15 @@ net_conn *net_open(const net_addr *a, client_err *e)
             e->lost = 1;
         goto fail;
     }
-    if (r.u.hello_ok.version != PROTO_VERSION) {
+    if (r.u.hello_ok.version < PROTO_VERSION_MIN ||
+        r.u.hello_ok.version > PROTO_VERSION) {
         client_err_set(e, EX_PROTOCOL, "%s: the server chose protocol version "
-                       "%u; this client speaks only %d", c->where,
-                       (unsigned)r.u.hello_ok.version, PROTO_VERSION);
+                       "%u; this client speaks %d to %d", c->where,
+                       (unsigned)r.u.hello_ok.version, PROTO_VERSION_MIN,
+                       PROTO_VERSION);
         goto fail;
     }
+    c->version = r.u.hello_ok.version;
     snprintf(c->software, sizeof c->software, "%.*s",
              (int)r.u.hello_ok.software.len, r.u.hello_ok.software.ptr);
     return c;
@@ -389,6 +395,75 @@ const char *net_where(const net_conn *c)
 
 /* --- frames -------------------------------------------------------------- */
 
+static int flush_out(net_conn *c, client_err *e);
+
+int net_can_pass_files(const net_conn *c)
+{
+    return c->is_unix && c->version >= 2;
+}
+
+/* Sends the start of c->out with the descriptors fds[n] along (SCM_RIGHTS).
+ * 0 once they went, 1 when the socket is full, -1 with errno. */
+static int send_fds(net_conn *c, const int *fds, uint32_t n)
+{
+    union {
+        char buf[CMSG_SPACE(sizeof(int) * PROTO_MAX_ATTACHMENTS)];
+        struct cmsghdr align;
+    } u;
+    struct iovec iov = {(void *)proto_buf_pending(&c->out), proto_buf_size(&c->out)};
+    struct msghdr mh = {.msg_iov = &iov, .msg_iovlen = 1, .msg_control = u.buf,
+                        .msg_controllen = CMSG_SPACE(sizeof(int) * n)};
+    struct cmsghdr *cm = CMSG_FIRSTHDR(&mh);
+    cm->cmsg_level = SOL_SOCKET;
+    cm->cmsg_type = SCM_RIGHTS;
+    cm->cmsg_len = CMSG_LEN(sizeof(int) * n);
+    memcpy(CMSG_DATA(cm), fds, sizeof(int) * n);
+    ssize_t w = sendmsg(c->fd, &mh, MSG_NOSIGNAL | MSG_DONTWAIT);
+    if (w > 0) {
+        proto_buf_consume(&c->out, (size_t)w);
+        return 0;
+    }
+    if (w < 0 && (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR))
+        return 1;
+    return -1;
+}
+
+int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
+                   client_err *e)
+{
+    proto_err perr;
+
+    if (n == 0 || n > PROTO_MAX_ATTACHMENTS || !net_can_pass_files(c)) {
+        client_err_set(e, EX_SOFTWARE, "cannot pass %u files on %s", n, c->where);
+        return -1;
+    }
+    if (proto_encode(&c->out, m, &perr) < 0) {
+        client_err_set(e, EX_SOFTWARE, "cannot send %s: %s",
+                       proto_type_name(m->type), perr.msg);
+        return -1;
+    }
+    for (;;) {
+        int r = send_fds(c, fds, n);
+        if (r == 0)
+            break;
+        if (r < 0) {
+            set_lost(e, c, strerror(errno));
+            proto_buf_consume(&c->out, proto_buf_size(&c->out));
+            return -1;
+        }
+        if (client_interrupted())
+            return client_err_interrupted(e);
+        int w = wait_fd(c->fd, POLLOUT, deadline_of(SEND_STALL_MS), e);
+        if (w < 0)
+            return -1;
+        if (w == 0) {
+            set_lost(e, c, "the server stopped reading");
+            return -1;
+        }
+    }
+    return flush_out(c, e);     /* the rest of the frame, if any */
+}
+
 int net_send(net_conn *c, const proto_msg *m, client_err *e)
 {
     proto_err perr;
@@ -400,6 +475,12 @@ int net_send(net_conn *c, const proto_msg *m, client_err *e)
                        "cannot send %s: %s", proto_type_name(m->type), perr.msg);
         return -1;
     }
+    return flush_out(c, e);
+}
+
+/* Writes all of c->out. 0, or -1 with e set (lost = 1: the link broke). */
+static int flush_out(net_conn *c, client_err *e)
+{
     while (proto_buf_size(&c->out) > 0) {
         ssize_t n = send(c->fd, proto_buf_pending(&c->out),
                          proto_buf_size(&c->out), MSG_NOSIGNAL | MSG_DONTWAIT);

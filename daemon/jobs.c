@@ -597,6 +597,101 @@ static void *worker_main(void *arg)
 
 /* --- intake --------------------------------------------------------- */
 
+void jobs_submission_free(jobs_submission *s)
+{
+    if (!s)
+        return;
+    for (uint32_t i = 0; i < s->nfiles; i++)
+        close(s->files[i]);
+    free(s);
+}
+
+/* Copies n bytes of in, from its start, to out at off: in the kernel where
+ * it can (copy_file_range; a reflink on file systems that share blocks),
+ * else through a buffer. 0, or -1 with err. */
+static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
+                   char *err, size_t errlen)
+{
+    loff_t ioff = 0, ooff = (loff_t)off;
+    uint64_t done = 0;
+    while (done < n) {
+        ssize_t k = copy_file_range(in, &ioff, out, &ooff, (size_t)(n - done), 0);
+        if (k < 0 && errno == EINTR)
+            continue;
+        if (k < 0 && done == 0 && (errno == EXDEV || errno == EINVAL ||
+                                   errno == EOPNOTSUPP || errno == ENOSYS))
+            break;              /* not here: the buffered loop below */
+        if (k < 0) {
+            snprintf(err, errlen, "%s: cannot copy the file: %s", name, strerror(errno));
+            return -1;
+        }
+        if (k == 0) {
+            snprintf(err, errlen, "%s: the file shrank while it was copied "
+                     "(%" PRIu64 " of %" PRIu64 " bytes)", name, done, n);
+            return -1;
+        }
+        done += (uint64_t)k;
+    }
+    static _Thread_local uint8_t buf[256 * 1024];
+    while (done < n) {
+        size_t want = n - done < sizeof buf ? (size_t)(n - done) : sizeof buf;
+        ssize_t k = pread(in, buf, want, (off_t)done);
+        if (k < 0 && errno == EINTR)
+            continue;
+        if (k <= 0) {
+            snprintf(err, errlen, k < 0 ? "%s: cannot read the file: %s" :
+                     "%s: the file shrank while it was copied%s", name,
+                     k < 0 ? strerror(errno) : "");
+            return -1;
+        }
+        if (pwrite(out, buf, (size_t)k, (off_t)(off + done)) != k) {
+            snprintf(err, errlen, "%s: cannot write the spool: %s", name,
+                     strerror(errno));
+            return -1;
+        }
+        done += (uint64_t)k;
+    }
+    return 0;
+}
+
+/* A SUBMIT with FILES: the attachments go into the upload file after the
+ * scene JSON, from the client's files. 0, or -1 with *code and err:
+ * BAD_REQUEST when a file changed under us, INTERNAL when the spool failed. */
+static int copy_files(jobs_submission *s, uint16_t *code, char *err, size_t errlen)
+{
+    const spool_meta *m = &s->meta;
+    int64_t t0 = jobs_now_ms();
+    *code = PROTO_E_INTERNAL;
+    int out = open(s->upload_path, O_WRONLY | O_CLOEXEC);
+    if (out < 0) {
+        log_warn("upload: %s", s->upload_path);
+        snprintf(err, errlen, "the spool cannot take the upload");
+        return -1;
+    }
+    uint64_t off = m->scene_size;
+    int rc = 0;
+    for (uint32_t i = 0; i < s->nfiles && rc == 0; i++) {
+        rc = copy_in(s->files[i], out, off, m->attach_size[i], m->attach_name[i],
+                     err, errlen);
+        off += m->attach_size[i];
+    }
+    if (rc < 0)
+        *code = PROTO_E_BAD_REQUEST;
+    if (close(out) < 0 && rc == 0) {
+        log_warn("upload: %s", s->upload_path);
+        snprintf(err, errlen, "the spool cannot take the upload");
+        rc = -1;
+    }
+    for (uint32_t i = 0; i < s->nfiles; i++)
+        close(s->files[i]);
+    s->nfiles = 0;
+    if (rc == 0)
+        log_debug("%s: %" PRIu64 " bytes of attachments copied from the client's "
+                  "files in %" PRId64 " ms", m->owner, off - m->scene_size,
+                  jobs_now_ms() - t0);
+    return rc;
+}
+
 static void reject(jobs_submission *s, uint16_t code, const char *msg)
 {
     jobs_event *e = calloc(1, sizeof *e);
@@ -656,6 +751,12 @@ static void intake_one(jobs_submission *s)
     proto_err perr;
     if (jobs_may_queue(m->owner, &perr) < 0) {
         reject(s, perr.code, perr.msg);
+        return;
+    }
+
+    uint16_t code;
+    if (s->nfiles && copy_files(s, &code, err, sizeof err) < 0) {
+        reject(s, code, err);
         return;
     }
 
@@ -752,7 +853,7 @@ static void *intake_main(void *arg)
         J.intake_len--;
         pthread_mutex_unlock(&J.lock);
         intake_one(s);
-        free(s);
+        jobs_submission_free(s);
         pthread_mutex_lock(&J.lock);
     }
     pthread_mutex_unlock(&J.lock);
@@ -768,7 +869,7 @@ void jobs_submit(jobs_submission *s)
         if (!n) {
             pthread_mutex_unlock(&J.lock);
             reject(s, PROTO_E_INTERNAL, "out of memory");
-            free(s);
+            jobs_submission_free(s);
             return;
         }
         for (int i = 0; i < J.intake_len; i++)
@@ -902,7 +1003,7 @@ void jobs_stop(void)
     for (int i = 0; i < J.intake_len; i++) {
         jobs_submission *s = J.intake[(J.intake_head + i) % J.intake_cap];
         unlink(s->upload_path);
-        free(s);
+        jobs_submission_free(s);
     }
     free(J.intake);
     J.intake = NULL;

@@ -36,7 +36,14 @@ typedef struct jobs_submission {
     uint32_t stream_flags;      /* SUBMIT.flags, returned in the event */
     spool_meta meta;
     char upload_path[PATH_MAX];
+    /* SUBMIT with FILES: the client's open files, one per attachment,
+     * which intake copies into the upload after the scene JSON */
+    uint32_t nfiles;
+    int files[PROTO_MAX_ATTACHMENTS];
 } jobs_submission;
+
+/* Frees s and closes the files it holds (not its upload file). */
+void jobs_submission_free(jobs_submission *s);
 
 enum jobs_event_kind {
     JOBS_EV_ACCEPTED,           /* job_id is durable; reply to conn_id */

@@ -76,6 +76,8 @@ typedef struct stream {
 typedef struct conn {
     uint64_t id;
     int fd;
+    int is_unix;
+    uint16_t version;           /* chosen at HELLO */
     enum conn_state state;
     char owner[64];
     char peer[80];
@@ -90,10 +92,14 @@ typedef struct conn {
     int nstreams;
     /* upload */
     int upload_fd;
-    uint64_t upload_total, upload_got;
+    uint64_t upload_total, upload_got;  /* bytes to come as DATA, and come */
+    uint64_t upload_size;       /* of the whole upload file */
     uint32_t upload_tag;        /* DATA and SUBMIT_END must carry it */
     jobs_submission *pending;
     int awaiting;               /* submissions handed to intake */
+    /* file descriptors received (Unix socket), for a SUBMIT with FILES */
+    int fds[PROTO_MAX_ATTACHMENTS];
+    uint32_t nfds;
     int64_t created_ms, last_rx_ms, stall_ms;
     int64_t upload_start_ms;    /* READY sent */
     struct conn *next;
@@ -424,10 +430,63 @@ static void upload_reset(conn *c)
     }
     if (c->pending) {
         spool_upload_drop(S.sp, c->pending->upload_path);
-        free(c->pending);
+        jobs_submission_free(c->pending);
         c->pending = NULL;
     }
     c->state = C_READY;
+}
+
+static void close_files(const int *fds, uint32_t n)
+{
+    for (uint32_t i = 0; i < n; i++)
+        close(fds[i]);
+}
+
+/*
+ * A SUBMIT with FILES takes every descriptor received before it: one per
+ * attachment, in manifest order, each a regular file open for reading and
+ * of the declared size (PROTOCOL.md 5.3). Returns their count, or
+ * UINT32_MAX after answering an ERROR (the descriptors are closed then).
+ */
+static uint32_t take_files(conn *c, const proto_submit *sb, int *files,
+                           uint32_t tag)
+{
+    char msg[PROTO_MAX_MESSAGE];
+    uint32_t n = c->nfds;
+
+    memcpy(files, c->fds, n * sizeof *files);
+    c->nfds = 0;
+    msg[0] = '\0';
+    if (!c->is_unix || c->version < 2)
+        snprintf(msg, sizeof msg, "SUBMIT: flag FILES needs protocol version 2 "
+                 "on the Unix socket");
+    else if (sb->nattachments == 0)
+        snprintf(msg, sizeof msg, "SUBMIT: flag FILES without attachments");
+    else if (n != sb->nattachments)
+        snprintf(msg, sizeof msg, "SUBMIT: flag FILES with %u attachments, but "
+                 "%u file descriptors came with it", sb->nattachments, n);
+    for (uint32_t i = 0; !msg[0] && i < n; i++) {
+        struct stat st;
+        int fl = fcntl(files[i], F_GETFL);
+        const proto_attachment *a = &sb->attachments[i];
+        if (fstat(files[i], &st) < 0 || !S_ISREG(st.st_mode))
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file "
+                     "descriptor is not a regular file", (int)a->name.len,
+                     a->name.ptr);
+        else if (fl < 0 || (fl & O_ACCMODE) == O_WRONLY)
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file "
+                     "descriptor is not open for reading", (int)a->name.len,
+                     a->name.ptr);
+        else if ((uint64_t)st.st_size != a->size)
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file has "
+                     "%lld bytes, the manifest says %" PRIu64, (int)a->name.len,
+                     a->name.ptr, (long long)st.st_size, a->size);
+    }
+    if (!msg[0])
+        return n;
+    close_files(files, n);
+    send_error(c, tag, 0, PROTO_E_BAD_REQUEST, msg);
+    return UINT32_MAX;
 }
 
 static void on_submit(conn *c, const proto_msg *m)
@@ -447,6 +506,14 @@ static void on_submit(conn *c, const proto_msg *m)
         send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
         return;
     }
+    /* the descriptors received so far belong to this SUBMIT, or to none */
+    int files[PROTO_MAX_ATTACHMENTS];
+    uint32_t nfiles = 0;
+    if (sb->flags & PROTO_SUBMIT_FILES) {
+        nfiles = take_files(c, sb, files, m->tag);
+        if (nfiles == UINT32_MAX)
+            return;
+    }
     uint64_t same = jobs_find_token(c->owner, sb->client_token);
     if (same) {
         /* the job exists already: no upload; stream it if asked */
@@ -457,20 +524,25 @@ static void on_submit(conn *c, const proto_msg *m)
         if (jobs_snapshot_get(same, &snap) == 0)
             r.u.accepted.queue_pos = snap.info.queue_pos;
         send_msg(c, &r);
+        close_files(files, nfiles);
         if (sb->flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
             stream_open(c, m->tag, same, sb->flags, NULL);
         return;
     }
     proto_err qerr;
     if (jobs_may_queue(c->owner, &qerr) < 0) {
+        close_files(files, nfiles);
         send_err(c, m->tag, 0, &qerr);
         return;
     }
     jobs_submission *js = calloc(1, sizeof *js);
     if (!js) {
+        close_files(files, nfiles);
         send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
         return;
     }
+    js->nfiles = nfiles;
+    memcpy(js->files, files, nfiles * sizeof *files);
     spool_meta *mt = &js->meta;
     mt->priority = sb->priority;
     snprintf(mt->label, sizeof mt->label, "%.*s", (int)sb->label.len, sb->label.ptr);
@@ -492,7 +564,7 @@ static void on_submit(conn *c, const proto_msg *m)
     exrio_info probe = mt->info;
     probe.width = probe.height = 1;
     if (exrio_info_check(&probe, err, sizeof err) < 0) {
-        free(js);
+        jobs_submission_free(js);
         send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
         return;
     }
@@ -509,19 +581,21 @@ static void on_submit(conn *c, const proto_msg *m)
     c->upload_fd = spool_upload_create(S.sp, total, js->upload_path,
                                        sizeof js->upload_path, err, sizeof err);
     if (c->upload_fd < 0) {
-        free(js);
+        jobs_submission_free(js);
         log_warnx("upload: %s", err);
         send_error(c, m->tag, 0, PROTO_E_INTERNAL, "the spool cannot take uploads");
         return;
     }
     c->pending = js;
     c->upload_tag = m->tag;
-    c->upload_total = total;
+    /* with FILES only the scene travels; the file is made whole by intake */
+    c->upload_total = nfiles ? sb->scene_size : total;
+    c->upload_size = total;
     c->upload_got = 0;
     c->upload_start_ms = jobs_now_ms();
     c->state = C_UPLOAD;
     proto_msg r = {.type = PROTO_READY, .tag = m->tag};
-    r.u.ready.upload_bytes = total;
+    r.u.ready.upload_bytes = c->upload_total;
     send_msg(c, &r);
 }
 
@@ -567,7 +641,7 @@ static void on_submit_end(conn *c, const proto_msg *m)
         fatal_error(c, m->tag, PROTO_E_BAD_REQUEST, msg);
         return;
     }
-    int rc = spool_upload_end(c->upload_fd, c->upload_total);
+    int rc = spool_upload_end(c->upload_fd, c->upload_size);
     c->upload_fd = -1;
     if (rc < 0) {
         log_warn("upload to the spool");
@@ -712,10 +786,10 @@ static void on_request(conn *c, const proto_msg *m)
 static void on_hello(conn *c, const proto_msg *m)
 {
     const proto_hello *h = &m->u.hello;
-    if (h->min_version > PROTO_VERSION || h->max_version < PROTO_VERSION) {
+    if (h->min_version > PROTO_VERSION || h->max_version < PROTO_VERSION_MIN) {
         char msg[160];
         snprintf(msg, sizeof msg, "this server speaks protocol versions %d to %d; "
-                 "the client offered %u to %u", PROTO_VERSION, PROTO_VERSION,
+                 "the client offered %u to %u", PROTO_VERSION_MIN, PROTO_VERSION,
                  h->min_version, h->max_version);
         send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
         c->closing = 1;
@@ -729,7 +803,8 @@ static void on_hello(conn *c, const proto_msg *m)
         return;
     }
     proto_msg r = {.type = PROTO_HELLO_OK, .tag = m->tag};
-    r.u.hello_ok.version = PROTO_VERSION;
+    c->version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
+    r.u.hello_ok.version = c->version;
     char sw[PROTO_MAX_SOFTWARE];
     snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
     r.u.hello_ok.software = proto_str_from(sw);
@@ -839,6 +914,53 @@ static void conn_input(conn *c)
     }
 }
 
+/*
+ * recv into c->rbuf; on the Unix socket also the file descriptors that
+ * come along (SCM_RIGHTS), queued for the next SUBMIT with FILES. More
+ * than a SUBMIT can claim is the peer's fault: they are closed and the
+ * connection ends (-2).
+ */
+static ssize_t conn_recv(conn *c)
+{
+    if (!c->is_unix)
+        return recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
+    union {
+        char buf[CMSG_SPACE(sizeof(int) * PROTO_MAX_ATTACHMENTS)];
+        struct cmsghdr align;
+    } u;
+    struct iovec iov = {c->rbuf + c->rlen, c->rcap - c->rlen};
+    struct msghdr mh = {.msg_iov = &iov, .msg_iovlen = 1,
+                        .msg_control = u.buf, .msg_controllen = sizeof u.buf};
+    ssize_t r = recvmsg(c->fd, &mh, MSG_CMSG_CLOEXEC);
+    if (r < 0)
+        return r;
+    int over = (mh.msg_flags & MSG_CTRUNC) != 0;
+    for (struct cmsghdr *cm = CMSG_FIRSTHDR(&mh); cm; cm = CMSG_NXTHDR(&mh, cm)) {
+        if (cm->cmsg_level != SOL_SOCKET || cm->cmsg_type != SCM_RIGHTS)
+            continue;
+        size_t n = (cm->cmsg_len - CMSG_LEN(0)) / sizeof(int);
+        const unsigned char *p = CMSG_DATA(cm);
+        for (size_t i = 0; i < n; i++) {
+            int fd;
+            memcpy(&fd, p + i * sizeof fd, sizeof fd);
+            if (c->nfds < PROTO_MAX_ATTACHMENTS)
+                c->fds[c->nfds++] = fd;
+            else {
+                close(fd);
+                over = 1;
+            }
+        }
+    }
+    if (over) {
+        close_files(c->fds, c->nfds);
+        c->nfds = 0;
+        fatal_error(c, 0, PROTO_E_BAD_REQUEST, "more file descriptors than a "
+                    "SUBMIT has attachments");
+        return -2;
+    }
+    return r;
+}
+
 static void conn_readable(conn *c)
 {
     if (c->drain_ms) {
@@ -863,7 +985,9 @@ static void conn_readable(conn *c)
             c->rbuf = nb;
             c->rcap = ncap;
         }
-        ssize_t r = recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
+        ssize_t r = conn_recv(c);
+        if (r == -2)
+            break;              /* a fatal error is on its way out */
         if (r == 0) {
             conn_close(c, "closed by the peer");
             return;
@@ -906,6 +1030,7 @@ static void conn_close(conn *c, const char *why)
     while (c->nstreams)
         stream_close(c, 0);
     upload_reset(c);
+    close_files(c->fds, c->nfds);
     proto_buf_free(&c->out);
     free(c->rbuf);
     free(c);
@@ -949,6 +1074,7 @@ static void accept_on(int lfd, int is_unix)
         }
         c->id = ++S.next_conn_id;
         c->fd = fd;
+        c->is_unix = is_unix;
         c->upload_fd = -1;
         c->state = C_HANDSHAKE;
         c->created_ms = c->last_rx_ms = jobs_now_ms();

@@ -249,8 +249,7 @@ int proto_header_parse(const uint8_t buf[PROTO_HEADER_SIZE], proto_header *h,
     h->tag = (uint32_t)get_le(buf + 12, 4);
     if (h->flags != 0) {
         proto_err_set(err, PROTO_E_BAD_FRAME,
-                      "header flags 0x%04x: must be 0 in version %d",
-                      h->flags, PROTO_VERSION);
+                      "header flags 0x%04x: must be 0", h->flags);
         return -1;
     }
     if (!(t = type_find(h->type))) {
@@ -781,7 +780,10 @@ static void visit_submit(codec *c, proto_submit *m)
     c_str(c, &m->label, PROTO_MAX_LABEL, STR_LINE, "label");
     c_str(c, &m->scene_name, PROTO_MAX_NAME, STR_NAME, "scene name");
 
-    want_flags(c, m->flags, PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS, "flags");
+    /* FILES is version 2's; the server refuses it on a version 1
+     * connection, where the codec cannot tell */
+    want_flags(c, m->flags, PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS |
+               PROTO_SUBMIT_FILES, "flags");
     want_i(c, m->priority, PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, "priority");
     want_u(c, m->width, 0, RT_MAX_RESOLUTION, "width");
     want_u(c, m->height, 0, RT_MAX_RESOLUTION, "height");

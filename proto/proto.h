@@ -30,7 +30,8 @@
 #include "proto/limits.h"
 
 #define PROTO_MAGIC         "TSRP"      /* 4 bytes, first in every frame */
-#define PROTO_VERSION       1           /* the version this code speaks */
+#define PROTO_VERSION_MIN   1           /* the versions this code speaks */
+#define PROTO_VERSION       2
 #define PROTO_HEADER_SIZE   16
 
 #define PROTO_TCP_PORT      7411
@@ -118,6 +119,9 @@ _Static_assert(PROTO_DEFAULT_COMPRESSION == PROTO_COMPRESS_RLE,
 /* Stream flags (SUBMIT.flags, ATTACH.flags). */
 #define PROTO_STREAM_TILES      0x1u    /* send TILE frames */
 #define PROTO_STREAM_PROGRESS   0x2u    /* send PROGRESS frames */
+/* SUBMIT.flags, version 2, Unix socket: the attachments come as open file
+ * descriptors with the SUBMIT frame, not as DATA (PROTOCOL.md 5.3). */
+#define PROTO_SUBMIT_FILES      0x4u
 
 /* ACCEPTED.flags: the client token matched a job that already exists. */
 #define PROTO_ACCEPTED_EXISTING 0x1u

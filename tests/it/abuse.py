@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""abuse.py -- protocol abuse against a live tesserad (PROTOCOL.md v1).
+"""abuse.py -- protocol abuse against a live tesserad (PROTOCOL.md v2).
 
 Every case misbehaves in one way and asserts the reaction the specification
 prescribes: an ERROR with the expected code and fatal flag, the connection
@@ -450,22 +450,25 @@ def nonzero_flags(ctx):
 # -- handshake
 
 @case
-def version_above_1(ctx):
-    for lo, hi in ((2, 3), (2, 2), (7, 65535)):
+def version_above_2(ctx):
+    for lo, hi in ((3, 4), (3, 3), (7, 65535)):
         c = conn()
         c.send(HELLO, 1, hello_payload(lo, hi))
         e = expect_error(c, 'VERSION', 1, 'HELLO versions %d..%d' % (lo, hi),
                          tag=1)
-        need(re.search(r'\b1\b', e.message) and
+        need(re.search(r'\b1 to 2\b', e.message) and
              re.search(r'\b%d\b.*\b%d\b' % (lo, hi), e.message),
              'VERSION message does not name both ranges: %r' % e.message)
 
 
 @case
-def version_range_including_1(ctx):
-    c = conn()
-    need(c.hello(vmin=1, vmax=9)[0] == 1, 'HELLO 1..9: version not 1')
-    c.close()
+def version_highest_in_common(ctx):
+    for lo, hi, want in ((1, 9, 2), (1, 1, 1), (2, 2, 2), (1, 2, 2)):
+        c = conn()
+        v = c.hello(vmin=lo, vmax=hi)[0]
+        need(v == want, 'HELLO %d..%d: version %d, expected %d'
+             % (lo, hi, v, want))
+        c.close()
 
 
 @case
@@ -583,6 +586,145 @@ def hello_over_unix_socket(ctx):
     c.send(PING, 2, b'\0' * 8)
     need(recv(c, 'PING over Unix socket')[0] == PONG, 'no PONG')
     c.close()
+
+
+# -- SUBMIT with FILES (version 2, Unix socket): attachments by descriptor
+
+TRI_MESH = (b'TSRMESH1' + struct.pack('<IIII', 3, 1, 0, 0) +
+            struct.pack('<9f', -1, 0, 0, 1, 0, 0, 0, 0, 1) +
+            struct.pack('<3I', 0, 1, 2))
+MESH_SCENE = (b'{"camera": {"position": [0, -10, 0.3], "look_at": [0, 0, 0.3]'
+              b'}, "objects": [{"type": "mesh", "file": "tri.tmsh"}]}\n')
+
+
+def v2_conn(addr=None):
+    c = conn(addr=addr or OPT.socket)
+    need(c.hello(vmin=1, vmax=2)[0] == 2, 'HELLO 1..2: version not 2')
+    return c
+
+
+def submit_files(c, tag, fds, atts, scene=MESH_SCENE, flags=4, **kw):
+    """A SUBMIT with FILES, the descriptors passed along with its bytes."""
+    msg = frame(SUBMIT, tag, submit_msg(scene, flags=flags, atts=atts, **kw))
+    if fds:
+        socket.send_fds(c.sock, [msg], fds)
+    else:
+        c.send_raw(msg)
+
+
+def files_case(fn):
+    """Skipped without a Unix socket (or a Python without send_fds)."""
+    def run(ctx):
+        if OPT.socket and hasattr(socket, 'send_fds'):
+            fn(ctx)
+    run.__name__ = fn.__name__
+    return case(run)
+
+
+@files_case
+def files_attachment_by_descriptor(ctx):
+    """Only the scene is uploaded; the mesh comes from the open file, which
+    the client may change once ACCEPTED came: the job keeps its copy."""
+    d = tempfile.mkdtemp(prefix='abuse-files.')
+    path = os.path.join(d, 'tri.tmsh')
+    with open(path, 'wb') as f:
+        f.write(TRI_MESH)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        c = v2_conn()
+        submit_files(c, 20, [fd], [('tri.tmsh', len(TRI_MESH))])
+        mtype, rtag, p = recv(c, 'SUBMIT with FILES')
+        need(mtype == READY, 'SUBMIT with FILES: expected READY, got %s%s'
+             % (pc.TYPE_NAMES[mtype], ': %s' % pc.decode_error(p)
+                if mtype == ERROR else ''))
+        (n,) = struct.unpack('<Q', p)
+        need(n == len(MESH_SCENE), 'READY for %d bytes, the scene has %d'
+             % (n, len(MESH_SCENE)))
+        upload(c, 20, MESH_SCENE)
+        mtype, rtag, p = recv(c, 'SUBMIT_END with FILES')
+        need(mtype == ACCEPTED, 'FILES upload: expected ACCEPTED, got %s%s'
+             % (pc.TYPE_NAMES[mtype], ': %s' % pc.decode_error(p)
+                if mtype == ERROR else ''))
+        job = pc.decode_accepted(p)[0]
+        os.close(fd)
+        fd = -1
+        with open(path, 'wb') as f:         # too late to matter
+            f.write(b'garbage')
+        rec = wait_done(job, 30)
+        need(rec['state'] == pc.DONE, 'FILES job %d ended %s: %s'
+             % (job, rec['state'], rec.get('message')))
+        expect_usable(c, 'after a SUBMIT with FILES')
+        c.close()
+    finally:
+        if fd >= 0:
+            os.close(fd)
+        os.unlink(path)
+        os.rmdir(d)
+
+
+@files_case
+def files_refused(ctx):
+    """Descriptors that cannot be the attachments: BAD_REQUEST naming the
+    attachment, before any upload, not fatal."""
+    d = tempfile.mkdtemp(prefix='abuse-files.')
+    path = os.path.join(d, 'tri.tmsh')
+    fifo = os.path.join(d, 'fifo')
+    with open(path, 'wb') as f:
+        f.write(TRI_MESH)
+    os.mkfifo(fifo)
+    rd = os.open(path, os.O_RDONLY)
+    wr = os.open(path, os.O_WRONLY)
+    ff = os.open(fifo, os.O_RDWR)           # a pipe would block a reader
+    att = [('tri.tmsh', len(TRI_MESH))]
+    tests = [
+        ('no descriptor', [], att, r'1 attachments, but 0 file descriptors'),
+        ('two descriptors for one attachment', [rd, rd], att,
+         r'1 attachments, but 2'),
+        ('a FIFO', [ff], att, r'tri\.tmsh: .*not a regular file'),
+        ('a write-only file', [wr], att, r'tri\.tmsh: .*not open for reading'),
+        ('a size other than the manifest\'s', [rd],
+         [('tri.tmsh', len(TRI_MESH) + 1)], r'tri\.tmsh: the file has'),
+        ('no attachments', [rd], [], r'without attachments'),
+    ]
+
+    def one(t):
+        what, fds, atts, msg = t
+        c = v2_conn()
+        submit_files(c, 30, fds, atts)
+        expect_error(c, 'BAD_REQUEST', 0, 'FILES with ' + what, tag=30,
+                     msg_re=msg)
+        expect_usable(c, 'after FILES with ' + what)
+        c.close()
+    try:
+        each(tests, one)
+        # version 1, or TCP: the flag is not there
+        c = conn(addr=OPT.socket)
+        c.hello()
+        submit_files(c, 31, [rd], att)
+        expect_error(c, 'BAD_REQUEST', 0, 'FILES in version 1', tag=31,
+                     msg_re='version 2')
+        c.close()
+        c = v2_conn(OPT.server)
+        submit_files(c, 32, [], att)
+        expect_error(c, 'BAD_REQUEST', 0, 'FILES over TCP', tag=32,
+                     msg_re='Unix socket')
+        c.close()
+        # more descriptors than any SUBMIT can claim end the connection
+        c = v2_conn()
+        socket.send_fds(c.sock, [frame(PING, 33, b'\0' * 8)], [rd] * 65)
+        mtype, rtag, p = recv(c, '65 descriptors')
+        if mtype == PONG:
+            mtype, rtag, p = recv(c, '65 descriptors')
+        need(mtype == ERROR and pc.decode_error(p, rtag).fatal,
+             '65 descriptors: expected a fatal ERROR, got %s'
+             % pc.TYPE_NAMES[mtype])
+        expect_closed(c, '65 descriptors')
+    finally:
+        for fd in (rd, wr, ff):
+            os.close(fd)
+        for p_ in (path, fifo):
+            os.unlink(p_)
+        os.rmdir(d)
 
 
 # -- upload state machine

@@ -68,6 +68,11 @@ check "submit a scene with a mesh attachment" sh -c "cd '$T_TMP/elsewhere' &&
 "$TESSERAD" render "$T_TMP/m.json" -o "$T_TMP/m-ref.exr" -q --width 160 --height 90
 check "the mesh scene equals the one-shot" \
     "$EXRCHECK" same "$T_TMP/elsewhere/m.exr" "$T_TMP/m-ref.exr"
+check "over the Unix socket the daemon reads the mesh from the open file" sh -c "
+    '$TESSERA' -q --server '$D_SOCK' submit '$T_TMP/m.json' -o '$T_TMP/mu.exr' \
+        --width 160 --height 90 &&
+    '$EXRCHECK' same '$T_TMP/mu.exr' '$T_TMP/m-ref.exr' &&
+    grep -q 'bytes of attachments copied from the client.s files' '$D_LOG'"
 sed 's/"m\.tmsh"/"gone.tmsh"/' "$T_TMP/m.json" >"$T_TMP/gone.json"
 check_fails "a missing mesh file: 66, with the place" 66 \
     'gone.json:[0-9]+:[0-9]+: objects\[1\]\.file: cannot read .*gone\.tmsh' \
