@@ -391,7 +391,7 @@ class Bench:
             if not addr:
                 self.failures.append('tesserad did not start')
                 return
-            res = self.daemon_measure(addr, sph, fig3)
+            res = self.daemon_measure(addr, sock, sph, fig3)
             try:
                 with open('/proc/%d/status' % p.pid) as f:
                     m = re.search(r'VmHWM:\s+(\d+)', f.read())
@@ -409,7 +409,7 @@ class Bench:
             self.res['daemon'] = res
             shutil.rmtree(os.path.join(d, 'spool'), ignore_errors=True)
 
-    def daemon_measure(self, addr, sph, fig3):
+    def daemon_measure(self, addr, sock, sph, fig3):
         res = {}
         pairs = 1 if self.quick else 9    # sub-second jobs: noisy
         if self.quick:
@@ -422,27 +422,31 @@ class Bench:
                     1080, 1),
                    ('fig3', 'fig3 480x270, 4 spp', fig3, 480, 270, 4)]
         rows = []
+        # the local socket is what `tessera` takes on the daemon's host;
+        # TCP loopback is a remote client's path without the network
         for key, label, scene, w, h, spp in e2e:
             self.log('daemon: end to end, %s' % label)
-            one, dae = [], []
+            one, dae, tcp = [], [], []
             for i in range(pairs):
                 r = self.tessera_render(scene, w, h, spp, tag='e2e')
                 if r:
                     one.append(r['wall'])
                 out = os.path.join(self.tmp, 'e2e.client.exr')
-                wall, _, rc, _ = self.spawn(
-                    [self.tessera, '--server', addr, '-q', 'submit', scene,
-                     '-o', out, '--width', str(w), '--height', str(h),
-                     '--spp', str(spp)], logname='e2e.client')
-                if rc == 0:
-                    dae.append(wall)
+                for server, walls in ((sock, dae), (addr, tcp)):
+                    wall, _, rc, _ = self.spawn(
+                        [self.tessera, '--server', server, '-q', 'submit',
+                         scene, '-o', out, '--width', str(w), '--height',
+                         str(h), '--spp', str(spp)], logname='e2e.client')
+                    if rc == 0:
+                        walls.append(wall)
             row = dict(key=key, label=label, oneshot=stats_of(one),
-                       daemon=stats_of(dae))
-            if one and dae:
-                row['overhead'] = (statistics.median(dae) /
-                                   statistics.median(one) - 1)
-                # the least disturbed run of each: less noise from others
-                row['overhead_min'] = min(dae) / min(one) - 1
+                       daemon=stats_of(dae), daemon_tcp=stats_of(tcp))
+            for suffix, walls in (('', dae), ('_tcp', tcp)):
+                if one and walls:
+                    row['overhead' + suffix] = (statistics.median(walls) /
+                                                statistics.median(one) - 1)
+                    # the least disturbed run of each: less noise
+                    row['overhead_min' + suffix] = min(walls) / min(one) - 1
             rows.append(row)
         res['end_to_end'] = rows
 
@@ -530,7 +534,8 @@ class Bench:
             ('mesh scene: total rays/s >= 70% of the Embree probe\'s '
              'single-ray rate (both threads)', pr.get('share_of_single'),
              lambda v: v >= TARGETS['probe_share'], '{:.0%}'.format),
-            ('daemon overhead <= 5% (worst end-to-end scene, of medians)',
+            ('daemon overhead <= 5% (worst end-to-end scene, of medians; '
+             'the local socket, the client\'s default on the host)',
              max(ov) if ov and None not in ov else None,
              lambda v: v <= TARGETS['daemon_overhead'], pct),
             ('fig3: first tile within 50 ms of accepted (median)',
@@ -852,16 +857,23 @@ def report(res):
         L.append('')
         L.append('End to end: `tessera submit` (upload, queue, render, '
                  'stream, write) against `tesserad render` of the same '
-                 'frame, alternating, wall seconds.')
+                 'frame, alternating one-shot, local socket, TCP loopback; '
+                 'wall seconds. On the local socket the daemon copies the '
+                 'meshes from the client\'s open files; over TCP they are '
+                 'uploaded.')
         L.append('')
-        head(L, 'scene', 'one-shot s', 'through the daemon s',
-             'overhead (of medians)', 'overhead (of minima)')
+
+        def pct_of(r, k):
+            return '%+.1f%%' % (100 * r[k]) if k in r else '—'
+        head(L, 'scene', 'one-shot s', 'local socket s', 'TCP s',
+             'overhead, socket (of medians / minima)',
+             'overhead, TCP (of medians / minima)')
         for r in d.get('end_to_end', []):
-            L.append('| %s | %s | %s | %s | %s |' % (
+            L.append('| %s | %s | %s | %s | %s / %s | %s / %s |' % (
                 r['label'], wall_txt(r['oneshot']), wall_txt(r['daemon']),
-                '%+.1f%%' % (100 * r['overhead']) if 'overhead' in r
-                else '—', '%+.1f%%' % (100 * r['overhead_min'])
-                if 'overhead_min' in r else '—'))
+                wall_txt(r['daemon_tcp']) if 'daemon_tcp' in r else '—',
+                pct_of(r, 'overhead'), pct_of(r, 'overhead_min'),
+                pct_of(r, 'overhead_tcp'), pct_of(r, 'overhead_min_tcp')))
         L.append('')
         ft = d.get('first_tile')
         if ft:
