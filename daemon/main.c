@@ -11,6 +11,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/prctl.h>
 #include <unistd.h>
 
 #include "daemon/config.h"
@@ -131,6 +132,13 @@ static int reload_config(config *out, char *err, size_t errlen)
 
 int main(int argc, char **argv)
 {
+    /* Small pages only. Embree takes its BVH memory as transparent huge
+     * pages, and a huge page fault (finding and zeroing 2 MB) happens with
+     * an allocator lock held, so the other build thread spins: the 1M-
+     * triangle build took 0.21-0.34 s with them and 0.18 s without, the
+     * 4M one 0.85-1.15 s against 0.78-0.80 s, rendering no slower
+     * (docs/RENDERING.md). A hint: where prctl refuses, nothing changes. */
+    (void)prctl(PR_SET_THP_DISABLE, 1, 0, 0, 0);
     if (argc >= 2 && !strcmp(argv[1], "render"))
         return oneshot_main(argc - 1, argv + 1);
     if (argc >= 2 && (!strcmp(argv[1], "--version") || !strcmp(argv[1], "-V"))) {
