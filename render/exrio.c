@@ -67,7 +67,7 @@ struct exrio_encoder {
     exr_context_t ctx;          /* write context whose output is discarded */
     exr_encode_pipeline_t pipe;
     int pipe_ready;             /* pipe initialised (buffers kept between tiles) */
-    uint8_t *rle_scratch;       /* RLE (exrrle.c): 2 x the largest chunk */
+    uint8_t *rle_scratch;       /* RLE (exrrle.c): exr_rle_scratch of it */
     uint8_t *rle_out;           /* RLE: exr_rle_bound of the largest chunk */
 };
 
@@ -306,7 +306,7 @@ exrio_encoder *exrio_encoder_new(const exrio_info *info, char *err, size_t errle
     if (info->compression == EXRIO_COMP_RLE) {
         size_t raw = (size_t)info->tile_w * (size_t)info->tile_h * 4 *
                      (info->pixel_type == EXRIO_HALF ? 2 : 4);
-        enc->rle_scratch = malloc(2 * raw + EXR_RLE_SLACK);
+        enc->rle_scratch = malloc(exr_rle_scratch(raw));
         enc->rle_out = malloc(exr_rle_bound(raw));
         if (!enc->rle_scratch || !enc->rle_out) {
             seterr(err, errlen, "encoder: out of memory");
@@ -401,15 +401,37 @@ static exr_result_t pack_half_rgba(exr_encode_pipeline_t *pipe)
     for (int c = 1; c < 4; c++)
         if (pipe->channels[c].encode_from_ptr < base)
             base = pipe->channels[c].encode_from_ptr;
+    size_t off[4];                      /* file channel -> RGBA index */
+    for (int c = 0; c < 4; c++) {
+        off[c] = (size_t)(pipe->channels[c].encode_from_ptr - base) / sizeof(float);
+        if (off[c] > 3)
+            return EXR_ERR_INVALID_ARGUMENT;
+    }
     for (int y = 0; y < pipe->chunk.height; y++) {
         const float *src = (const float *)(base + (size_t)y *
                                            (size_t)pipe->channels[0].user_line_stride);
         halves(src, row, 4 * (size_t)w);
-        for (int c = 0; c < 4; c++) {
-            size_t off = (size_t)(pipe->channels[c].encode_from_ptr - base) / sizeof(float);
-            for (int x = 0; x < w; x++)
-                *dst++ = row[4 * (size_t)x + off];
+        int x = 0;
+        /* eight pixels at a time: a 4x8 transpose of 16-bit values by
+         * unpacking (SSE2 is in every x86-64) */
+        for (; x + 8 <= w; x += 8) {
+            const __m128i *r = (const __m128i *)(const void *)(row + 4 * x);
+            __m128i v0 = _mm_loadu_si128(r), v1 = _mm_loadu_si128(r + 1);
+            __m128i v2 = _mm_loadu_si128(r + 2), v3 = _mm_loadu_si128(r + 3);
+            __m128i t0 = _mm_unpacklo_epi16(v0, v1), t1 = _mm_unpackhi_epi16(v0, v1);
+            __m128i t2 = _mm_unpacklo_epi16(v2, v3), t3 = _mm_unpackhi_epi16(v2, v3);
+            __m128i u0 = _mm_unpacklo_epi16(t0, t1), u1 = _mm_unpackhi_epi16(t0, t1);
+            __m128i u2 = _mm_unpacklo_epi16(t2, t3), u3 = _mm_unpackhi_epi16(t2, t3);
+            __m128i plane[4] = {_mm_unpacklo_epi64(u0, u2), _mm_unpackhi_epi64(u0, u2),
+                                _mm_unpacklo_epi64(u1, u3), _mm_unpackhi_epi64(u1, u3)};
+            for (int c = 0; c < 4; c++)
+                _mm_storeu_si128((__m128i *)(void *)(dst + (size_t)c * (size_t)w + (size_t)x),
+                                 plane[off[c]]);
         }
+        for (; x < w; x++)
+            for (int c = 0; c < 4; c++)
+                dst[(size_t)c * (size_t)w + (size_t)x] = row[4 * (size_t)x + off[c]];
+        dst += 4 * (size_t)w;
     }
     pipe->packed_bytes = (uint64_t)((uint8_t *)dst - (uint8_t *)pipe->packed_buffer);
     return EXR_ERR_SUCCESS;
