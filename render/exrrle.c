@@ -11,11 +11,20 @@
  * follow (1..127). Any OpenEXR reader decodes it; the tests read every
  * chunk back through OpenEXRCore.
  *
- * The split and the difference are plain loops the compiler vectorises;
- * the run search compares eight bytes at a time.
+ * A rendered tile codes into a few thousand short blocks (runs of 3..8,
+ * literals of 1..15 bytes), so the work is in finding block ends, not in
+ * moving bytes. One vector pass marks, for every position, whether the
+ * byte equals the next one and whether a run of three starts there (two
+ * bit sets, 64 positions a word); the coder then finds each block's end
+ * with one count-trailing-zeros instead of comparing bytes. Split and
+ * difference are a single loop the compiler vectorises. The output is the
+ * greedy coding OpenEXR's own coder produces.
  */
 #include <stdint.h>
 #include <string.h>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "render/exrrle.h"
 
@@ -23,107 +32,120 @@
 #define MAX_RUN 128
 #define MAX_LIT 127
 
-static uint64_t load64(const uint8_t *p)
-{
-    uint64_t v;
-    memcpy(&v, p, sizeof v);
-    return v;
-}
-
-/* Bytes at the start of in[0..n) equal to in[0], at most MAX_RUN. */
-static size_t run_length(const uint8_t *in, size_t n)
-{
-    size_t lim = n < MAX_RUN ? n : MAX_RUN, r = 1;
-    uint64_t b = 0x0101010101010101ull * in[0];
-
-    while (r + 8 <= lim) {
-        uint64_t x = load64(in + r) ^ b;
-        if (x)
-            return r + (size_t)(__builtin_ctzll(x) >> 3);
-        r += 8;
-    }
-    while (r < lim && in[r] == in[0])
-        r++;
-    return r;
-}
-
-/* Has a zero byte: the classic borrow trick; the lowest set 0x80 marks
- * the first zero byte (higher ones may be false positives). */
-static uint64_t zero_bytes(uint64_t v)
-{
-    return (v - 0x0101010101010101ull) & ~v & 0x8080808080808080ull;
-}
-
-/* The first position p >= i where a run of MIN_RUN equal bytes starts
- * (in[p] == in[p+1] == in[p+2]), or n if there is none. */
-static size_t next_run(const uint8_t *in, size_t i, size_t n)
-{
-    size_t p = i;
-
-    while (p + 10 <= n) {
-        uint64_t a = load64(in + p), b = load64(in + p + 1), c = load64(in + p + 2);
-        uint64_t z = zero_bytes((a ^ b) | (b ^ c));
-        if (z)
-            return p + (size_t)(__builtin_ctzll(z) >> 3);
-        p += 8;
-    }
-    for (; p + 2 < n; p++)
-        if (in[p] == in[p + 1] && in[p] == in[p + 2])
-            return p;
-    return n;
-}
-
-/* Run-length codes in[0..n) into out; returns the bytes written. Each
- * stretch up to the next run goes out as literal blocks, each run as run
- * blocks, so every byte is looked at about once. */
-static size_t rle_blocks(const uint8_t *in, size_t n, uint8_t *out)
-{
-    size_t i = 0, o = 0;
-
-    while (i < n) {
-        size_t j = next_run(in, i, n);
-        while (i < j) {
-            size_t l = j - i < MAX_LIT ? j - i : MAX_LIT;
-            out[o++] = (uint8_t)(int8_t)(-(int)l);
-            /* eight at a time: both buffers have EXR_RLE_SLACK to spare */
-            for (size_t k = 0; k < l; k += 8)
-                memcpy(out + o + k, in + i + k, 8);
-            o += l;
-            i += l;
-        }
-        if (j < n) {
-            size_t r = run_length(in + j, n - j);
-            out[o++] = (uint8_t)(r - 1);
-            out[o++] = in[j];
-            i = j + r;
-        }
-    }
-    return o;
-}
+/* Words of a bit set over n positions, with one spare word of zeros
+ * that stops every scan. */
+static size_t words_of(size_t n) { return (n + 63) / 64 + 1; }
 
 size_t exr_rle_bound(size_t n)
 {
     return n + n / MAX_LIT + 2 + EXR_RLE_SLACK;
 }
 
+size_t exr_rle_scratch(size_t n)
+{
+    return n + EXR_RLE_SLACK + 2 * sizeof(uint64_t) * words_of(n) + 8;
+}
+
+/* eq bit p: d[p] == d[p+1] (p + 1 < n); run bit p: d[p..p+2] equal. */
+static void masks(const uint8_t *d, size_t n, uint64_t *eq, uint64_t *run)
+{
+    size_t nw = words_of(n), full = n >= 65 ? (n - 65) / 64 + 1 : 0;
+    size_t w = 0;
+#if defined(__SSE2__)
+    for (; w < full; w++) {
+        const uint8_t *p = d + 64 * w;
+        uint64_t m = 0;
+        for (int k = 0; k < 4; k++) {
+            __m128i a = _mm_loadu_si128((const __m128i *)(const void *)(p + 16 * k));
+            __m128i b = _mm_loadu_si128((const __m128i *)(const void *)(p + 16 * k + 1));
+            m |= (uint64_t)(unsigned)_mm_movemask_epi8(_mm_cmpeq_epi8(a, b)) << (16 * k);
+        }
+        eq[w] = m;
+    }
+#endif
+    for (; w < nw; w++) {
+        uint64_t m = 0;
+        for (size_t b = 0; b < 64; b++) {
+            size_t p = 64 * w + b;
+            if (p + 1 < n && d[p] == d[p + 1])
+                m |= 1ull << b;
+        }
+        eq[w] = m;
+    }
+    for (w = 0; w + 1 < nw; w++)
+        run[w] = eq[w] & (eq[w] >> 1 | eq[w + 1] << 63);
+    run[nw - 1] = 0;
+}
+
+/* First p in [i, n) with bit p set in m, else n. */
+static size_t next_set(const uint64_t *m, size_t i, size_t n)
+{
+    size_t w = i / 64;
+    uint64_t b = m[w] & (~0ull << (i % 64));
+    while (!b) {
+        if (64 * ++w >= n)
+            return n;
+        b = m[w];
+    }
+    size_t p = 64 * w + (size_t)__builtin_ctzll(b);
+    return p < n ? p : n;
+}
+
+/* First p >= i with bit p clear in m (m ends in clear bits). */
+static size_t next_clear(const uint64_t *m, size_t i)
+{
+    size_t w = i / 64;
+    uint64_t b = ~m[w] & (~0ull << (i % 64));
+    while (!b)
+        b = ~m[++w];
+    return 64 * w + (size_t)__builtin_ctzll(b);
+}
+
 size_t exr_rle_compress(const uint8_t *restrict in, size_t n,
                         uint8_t *restrict scratch, uint8_t *restrict out)
 {
-    size_t half = (n + 1) / 2;
-    uint8_t *split = scratch, *diff = scratch + n;
+    size_t half = (n + 1) / 2, i, o = 0;
+    uint8_t *d = scratch;
+    uint64_t *eq, *run;
+    uintptr_t a = (uintptr_t)(scratch + n + EXR_RLE_SLACK);
 
     if (n == 0)
         return 0;
-    /* even bytes first, then odd bytes */
-    for (size_t i = 0; i < n / 2; i++) {
-        split[i] = in[2 * i];
-        split[half + i] = in[2 * i + 1];
+    eq = (uint64_t *)(void *)((a + 7) & ~(uintptr_t)7);
+    run = eq + words_of(n);
+    /* split into even then odd bytes and take differences, in one pass:
+     * d[k] = s[k] - s[k-1] + 128 of the split sequence s */
+    d[0] = in[0];
+    for (i = 1; i < n / 2; i++)
+        d[i] = (uint8_t)(in[2 * i] - in[2 * i - 2] + 128u);
+    if ((n & 1) && n > 1)
+        d[half - 1] = (uint8_t)(in[n - 1] - in[n - 3] + 128u);
+    if (n > 1)
+        d[half] = (uint8_t)(in[1] - in[2 * (half - 1)] + 128u);
+    for (i = 1; i < n / 2; i++)
+        d[half + i] = (uint8_t)(in[2 * i + 1] - in[2 * i - 1] + 128u);
+    masks(d, n, eq, run);
+
+    for (i = 0; i < n;) {
+        size_t j = next_set(run, i, n);
+        while (i < j) {
+            size_t l = j - i < MAX_LIT ? j - i : MAX_LIT;
+            out[o] = (uint8_t)(int8_t)(-(int)l);
+            /* sixteen at a time: both buffers have EXR_RLE_SLACK to spare */
+            memcpy(out + o + 1, d + i, 16);
+            for (size_t k = 16; k < l; k += 16)
+                memcpy(out + o + 1 + k, d + i + k, 16);
+            o += l + 1;
+            i += l;
+        }
+        if (j < n) {
+            size_t r = next_clear(eq, j) - j + 1;
+            if (r > MAX_RUN)
+                r = MAX_RUN;
+            out[o++] = (uint8_t)(r - 1);
+            out[o++] = d[j];
+            i = j + r;
+        }
     }
-    if (n & 1)
-        split[half - 1] = in[n - 1];
-    /* each byte as its difference to the previous one, offset by 128 */
-    diff[0] = split[0];
-    for (size_t i = 1; i < n; i++)
-        diff[i] = (uint8_t)(split[i] - split[i - 1] + 128u);
-    return rle_blocks(diff, n, out);
+    return o;
 }

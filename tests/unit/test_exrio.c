@@ -1058,29 +1058,38 @@ static size_t rle_undo(const uint8_t *in, size_t len, uint8_t *out, size_t n)
 
 static void test_rle_bytes(void)
 {
-    uint8_t in[400], back[400], scratch[2 * 400 + EXR_RLE_SLACK];
-    uint8_t out[sizeof in + sizeof in / 127 + 2 + EXR_RLE_SLACK];
+    uint8_t src[400], back[400];
     uint32_t s = 11;
     int bad = 0;
 
-    CHECK(exr_rle_bound(sizeof in) <= sizeof out);
-    for (size_t n = 0; n <= sizeof in; n++) {
+    for (size_t n = 0; n <= sizeof src; n++) {
+        /* buffers of exactly the sizes promised, so that the sanitizer
+         * build catches a byte read or written past them */
+        uint8_t *in = malloc(n ? n : 1), *scratch = malloc(exr_rle_scratch(n));
+        uint8_t *out = malloc(exr_rle_bound(n));
+        CHECK(in && scratch && out);
+        if (!in || !scratch || !out)
+            return;
         for (int kind = 0; kind < 4; kind++) {
             for (size_t i = 0; i < n; i++) {
                 uint32_t r = rng_next(&s);
-                in[i] = kind == 0 ? (uint8_t)r                  /* noise */
-                      : kind == 1 ? 7                           /* one value */
-                      : kind == 2 ? (uint8_t)(i / (1 + r % 5))  /* short runs */
-                      : (uint8_t)((i / 130) & 1 ? r : 3);       /* long runs, noise */
+                src[i] = kind == 0 ? (uint8_t)r                 /* noise */
+                       : kind == 1 ? 7                          /* one value */
+                       : kind == 2 ? (uint8_t)(i / (1 + r % 5)) /* short runs */
+                       : (uint8_t)((i / 130) & 1 ? r : 3);      /* long runs, noise */
             }
+            memcpy(in, src, n);
             size_t c = exr_rle_compress(in, n, scratch, out);
             if (c > exr_rle_bound(n) - EXR_RLE_SLACK ||
-                rle_undo(out, c, back, n) != n || memcmp(in, back, n) != 0) {
+                rle_undo(out, c, back, n) != n || memcmp(src, back, n) != 0) {
                 if (!bad++)
                     fprintf(stderr, "  RLE of %zu bytes (kind %d) does not "
                             "decode back\n", n, kind);
             }
         }
+        free(in);
+        free(scratch);
+        free(out);
     }
     CHECK(bad == 0);
 }
