@@ -258,6 +258,11 @@ void scene_free(scene_upload *s);
 /* Bytes of the whole upload: the JSON, then each attachment. */
 uint64_t scene_upload_size(const scene_upload *s);
 
+/* Whether the server may read s's attachments from its open files (a
+ * SUBMIT with FILES): not when one lives on FUSE, which the server
+ * refuses. */
+int scene_passable(const scene_upload *s);
+
 /* Copies n bytes of the upload from offset off into buf. Returns 0, or -1
  * with e set (EX_NOINPUT: a file shrank or could not be read). */
 int scene_read(const scene_upload *s, uint64_t off, uint8_t *buf, size_t n,

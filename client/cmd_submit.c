@@ -81,7 +81,7 @@ static int submit_once(net_conn *c, submission *sb, client_err *e)
 
     /* on the local socket the server reads the meshes from our open
      * files: only the scene JSON travels */
-    int files = sc->natt > 0 && net_can_pass_files(c);
+    int files = sc->natt > 0 && net_can_pass_files(c) && scene_passable(sc);
     sb->msg.tag = net_tag(c);
     sb->msg.u.submit.flags &= ~PROTO_SUBMIT_FILES;
     if (files) {

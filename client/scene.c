@@ -22,6 +22,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/statfs.h>
 #include <unistd.h>
 
 #include "client/client.h"
@@ -632,6 +633,16 @@ uint64_t scene_upload_size(const scene_upload *s)
     for (uint32_t i = 0; i < s->natt; i++)
         n += s->att[i].size;
     return n;
+}
+
+int scene_passable(const scene_upload *s)
+{
+    for (uint32_t i = 0; i < s->natt; i++) {
+        struct statfs fs;
+        if (fstatfs(s->att[i].fd, &fs) < 0 || fs.f_type == PROTO_FUSE_MAGIC)
+            return 0;
+    }
+    return 1;
 }
 
 int scene_read(const scene_upload *s, uint64_t off, uint8_t *buf, size_t n,

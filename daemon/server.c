@@ -30,6 +30,7 @@
 #include <sys/signalfd.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
+#include <sys/statfs.h>
 #include <sys/un.h>
 #include <unistd.h>
 
@@ -442,6 +443,14 @@ static void close_files(const int *fds, uint32_t n)
         close(fds[i]);
 }
 
+/* A file on FUSE is served by a user's process, whose reads may never
+ * return: the one intake thread must not wait on them. */
+static int on_fuse(int fd)
+{
+    struct statfs fs;
+    return fstatfs(fd, &fs) == 0 && fs.f_type == PROTO_FUSE_MAGIC;
+}
+
 /*
  * A SUBMIT with FILES takes every descriptor received before it: one per
  * attachment, in manifest order, each a regular file open for reading and
@@ -476,6 +485,10 @@ static uint32_t take_files(conn *c, const proto_submit *sb, int *files,
         else if (fl < 0 || (fl & O_ACCMODE) == O_WRONLY)
             snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file "
                      "descriptor is not open for reading", (int)a->name.len,
+                     a->name.ptr);
+        else if (on_fuse(files[i]))
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file is "
+                     "on a FUSE file system; send it as DATA", (int)a->name.len,
                      a->name.ptr);
         else if ((uint64_t)st.st_size != a->size)
             snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file has "
