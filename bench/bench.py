@@ -280,8 +280,13 @@ class Bench:
             self.failures.append('bench-probe: no JSON in its output')
             return
         pr['wall'] = wall
-        # the same frame through Tessera, right before or after the probe
-        t = self.tessera_render(js, pr['width'], pr['height'], 1, tag='probe.t')
+        # the same frame through Tessera, right after the probe, as many
+        # times as the probe runs each mode; the median render counts
+        runs = [self.tessera_render(js, pr['width'], pr['height'], 1,
+                                    tag='probe.t')
+                for _ in range(1 if self.quick else 3)]
+        runs = sorted((r for r in runs if r), key=lambda r: r['render_wall'])
+        t = runs[len(runs) // 2] if runs else None
         if t:
             pr['tessera'] = dict(
                 total_mrays=t['total_rays'] / t['render_wall'] * 1e-6,
