@@ -397,6 +397,16 @@ const char *net_where(const net_conn *c)
 
 static int flush_out(net_conn *c, client_err *e);
 
+/* Waits until c's socket takes more bytes. 0, or -1 with e set (lost = 1
+ * when the server stopped reading for SEND_STALL_MS). */
+static int wait_writable(net_conn *c, client_err *e)
+{
+    int r = wait_fd(c->fd, POLLOUT, deadline_of(SEND_STALL_MS), e);
+    if (r == 0)
+        set_lost(e, c, "the server stopped reading");
+    return r > 0 ? 0 : -1;
+}
+
 int net_can_pass_files(const net_conn *c)
 {
     return c->is_unix && c->version >= 2;
@@ -453,13 +463,8 @@ int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
         }
         if (client_interrupted())
             return client_err_interrupted(e);
-        int w = wait_fd(c->fd, POLLOUT, deadline_of(SEND_STALL_MS), e);
-        if (w < 0)
+        if (wait_writable(c, e) < 0)
             return -1;
-        if (w == 0) {
-            set_lost(e, c, "the server stopped reading");
-            return -1;
-        }
     }
     return flush_out(c, e);     /* the rest of the frame, if any */
 }
@@ -489,13 +494,8 @@ static int flush_out(net_conn *c, client_err *e)
             continue;
         }
         if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
-            int r = wait_fd(c->fd, POLLOUT, deadline_of(SEND_STALL_MS), e);
-            if (r < 0)
+            if (wait_writable(c, e) < 0)
                 return -1;
-            if (r == 0) {
-                set_lost(e, c, "the server stopped reading");
-                return -1;
-            }
             continue;
         }
         if (n < 0 && errno == EINTR) {
