@@ -40,7 +40,7 @@ LIBS_EXR    := -lOpenEXRCore-3_1 -lpng16 -lz -lm
 LIBS_SYSTEMD := -lsystemd
 
 # --- sources ------------------------------------------------------------
-RENDER_SRC := render/scene.c render/shapes.c render/build.c \
+RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
               render/trace.c render/camera.c render/sphere.c
 EXRIO_SRC  := render/exrio.c render/exrrle.c render/preview.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \

@@ -6,9 +6,9 @@
  * out-of-range values are errors), every limit check of limits.h that a
  * scene can hit, the binary TSRMESH1 mesh layout, and error messages of
  * the form "NAME:LINE:COL: json.path[3].key: expected ..., got ...".
- * Jansson keeps no positions of parsed values, so a small locator re-scans
- * the (already valid) text along the JSON path of the offending value to
- * find its line and column. Only the first error is reported.
+ * Jansson keeps no positions of parsed values, so jsonloc.c re-scans the
+ * (already valid) text along the JSON path of the offending value to find
+ * its line and column. Only the first error is reported.
  *
  * It does not tessellate or transform geometry (shapes.c), read files (the
  * caller's resolve callback does), or build anything for Embree (build.c).
@@ -23,6 +23,7 @@
 
 #include <jansson.h>
 
+#include "jsonloc.h"
 #include "limits.h"
 #include "scene.h"
 #include "shapes.h"
@@ -31,12 +32,6 @@
 
 /* Deepest JSON path the format has: objects[i].transform.matrix[k]. */
 #define PATH_DEPTH 8
-
-/* One step of a JSON path: an object key, or an array index (key NULL). */
-struct seg {
-    const char *key;
-    size_t index;
-};
 
 typedef struct pctx {
     const char *text;
@@ -47,7 +42,7 @@ typedef struct pctx {
     rt_desc *d;
     rt_error *err;
     int failed;
-    struct seg path[PATH_DEPTH];
+    jsonloc_step path[PATH_DEPTH];
     int depth;
     json_t *matmap;         /* material name -> index in d->materials */
     uint32_t matcap;
@@ -70,216 +65,6 @@ static const struct range R_FOV = {RT_MIN_FOV, RT_MAX_FOV, 0, 0};
 static const struct range R_ENERGY = {0, RT_MAX_ENERGY, 0, 0};
 static const struct range R_HARD = {0, RT_MAX_HARDNESS, 0, 0};
 static const struct range R_IOR = {RT_MIN_IOR, RT_MAX_IOR, 0, 0};
-
-/* ---- the locator ---------------------------------------------------- */
-
-static const char *loc_ws(const char *s, const char *e)
-{
-    while (s < e && (*s == ' ' || *s == '\t' || *s == '\n' || *s == '\r'))
-        s++;
-    return s;
-}
-
-/* s at the opening quote; returns just past the closing one. */
-static const char *loc_string_end(const char *s, const char *e)
-{
-    for (s++; s < e; s++) {
-        if (*s == '\\') {
-            if (++s >= e)
-                break;
-        } else if (*s == '"') {
-            return s + 1;
-        }
-    }
-    return e;
-}
-
-/* s at the first character of any value; returns just past it. */
-static const char *loc_value_end(const char *s, const char *e)
-{
-    int depth = 0;
-
-    if (s >= e)
-        return e;
-    if (*s == '"')
-        return loc_string_end(s, e);
-    if (*s != '{' && *s != '[') {
-        while (s < e && *s != ',' && *s != ']' && *s != '}' && *s != ' ' &&
-               *s != '\t' && *s != '\n' && *s != '\r')
-            s++;
-        return s;
-    }
-    for (; s < e; s++) {
-        if (*s == '"') {
-            s = loc_string_end(s, e) - 1;
-        } else if (*s == '{' || *s == '[') {
-            depth++;
-        } else if (*s == '}' || *s == ']') {
-            if (--depth == 0)
-                return s + 1;
-        }
-    }
-    return e;
-}
-
-static int loc_hex4(const char *s, const char *e, unsigned *v)
-{
-    int i;
-
-    *v = 0;
-    if (e - s < 4)
-        return -1;
-    for (i = 0; i < 4; i++) {
-        char c = s[i];
-        unsigned d = c >= '0' && c <= '9' ? (unsigned)(c - '0')
-                   : c >= 'a' && c <= 'f' ? (unsigned)(c - 'a' + 10)
-                   : c >= 'A' && c <= 'F' ? (unsigned)(c - 'A' + 10) : 16u;
-        if (d > 15)
-            return -1;
-        *v = *v << 4 | d;
-    }
-    return 0;
-}
-
-static size_t loc_utf8(unsigned u, unsigned char *b)
-{
-    if (u < 0x80) {
-        b[0] = (unsigned char)u;
-        return 1;
-    }
-    if (u < 0x800) {
-        b[0] = (unsigned char)(0xC0 | u >> 6);
-        b[1] = (unsigned char)(0x80 | (u & 0x3F));
-        return 2;
-    }
-    if (u < 0x10000) {
-        b[0] = (unsigned char)(0xE0 | u >> 12);
-        b[1] = (unsigned char)(0x80 | (u >> 6 & 0x3F));
-        b[2] = (unsigned char)(0x80 | (u & 0x3F));
-        return 3;
-    }
-    b[0] = (unsigned char)(0xF0 | u >> 18);
-    b[1] = (unsigned char)(0x80 | (u >> 12 & 0x3F));
-    b[2] = (unsigned char)(0x80 | (u >> 6 & 0x3F));
-    b[3] = (unsigned char)(0x80 | (u & 0x3F));
-    return 4;
-}
-
-/* Whether the JSON string at s (opening quote) decodes to key. */
-static int loc_key_is(const char *s, const char *e, const char *key)
-{
-    const unsigned char *k = (const unsigned char *)key;
-
-    for (s++; s < e && *s != '"';) {
-        unsigned char b[4];
-        size_t n = 1, i;
-        unsigned u, lo;
-
-        if (*s != '\\') {
-            b[0] = (unsigned char)*s++;
-        } else {
-            if (++s >= e)
-                return 0;
-            switch (*s++) {
-            case 'b': b[0] = '\b'; break;
-            case 'f': b[0] = '\f'; break;
-            case 'n': b[0] = '\n'; break;
-            case 'r': b[0] = '\r'; break;
-            case 't': b[0] = '\t'; break;
-            case 'u':
-                if (loc_hex4(s, e, &u) < 0)
-                    return 0;
-                s += 4;
-                if (u >= 0xD800 && u < 0xDC00 && e - s >= 6 && s[0] == '\\' &&
-                    s[1] == 'u' && loc_hex4(s + 2, e, &lo) == 0 &&
-                    lo >= 0xDC00 && lo < 0xE000) {
-                    u = 0x10000 + ((u - 0xD800) << 10) + (lo - 0xDC00);
-                    s += 6;
-                }
-                n = loc_utf8(u, b);
-                break;
-            default:
-                b[0] = (unsigned char)s[-1];    /* \" \\ \/ */
-                break;
-            }
-        }
-        for (i = 0; i < n; i++)
-            if (*k++ != b[i])
-                return 0;
-    }
-    return *k == '\0';
-}
-
-/*
- * Finds the value named by the current path in the text (with at_key, the
- * key of its last step instead). Where the path leaves the text (a missing
- * key), returns the deepest container that was found.
- */
-static const char *loc_find(const pctx *p, int at_key)
-{
-    const char *s = loc_ws(p->text, p->text + p->len), *e = p->text + p->len;
-    const char *found = s;
-    int i;
-
-    for (i = 0; i < p->depth && s < e; i++) {
-        const struct seg *g = &p->path[i];
-
-        if (g->key) {
-            const char *keypos = NULL;
-            if (*s != '{')
-                break;
-            for (s = loc_ws(s + 1, e); s < e && *s == '"';) {
-                const char *k = s;
-                int match = loc_key_is(s, e, g->key);
-                s = loc_ws(loc_string_end(s, e), e);
-                if (s < e && *s == ':')
-                    s = loc_ws(s + 1, e);
-                if (match) {
-                    keypos = k;
-                    break;
-                }
-                s = loc_ws(loc_value_end(s, e), e);
-                if (s < e && *s == ',')
-                    s = loc_ws(s + 1, e);
-            }
-            if (!keypos)
-                break;
-            if (at_key && i == p->depth - 1)
-                return keypos;
-        } else {
-            size_t n;
-            if (*s != '[')
-                break;
-            s = loc_ws(s + 1, e);
-            for (n = 0; n < g->index && s < e && *s != ']'; n++) {
-                s = loc_ws(loc_value_end(s, e), e);
-                if (s < e && *s == ',')
-                    s = loc_ws(s + 1, e);
-            }
-            if (s >= e || *s == ']')
-                break;
-        }
-        found = s;
-    }
-    return found;
-}
-
-/* 1-based line and column (in characters, as jansson counts) of pos. */
-static void loc_linecol(const char *text, const char *pos, int *line, int *col)
-{
-    const char *s;
-
-    *line = 1;
-    *col = 1;
-    for (s = text; s < pos; s++) {
-        if (*s == '\n') {
-            ++*line;
-            *col = 1;
-        } else if (((unsigned char)*s & 0xC0) != 0x80) {
-            ++*col;
-        }
-    }
-}
 
 /* ---- errors and paths ----------------------------------------------- */
 
@@ -351,7 +136,8 @@ static int fail(pctx *p, int at_key, const char *fmt, ...)
         return -1;
     p->failed = 1;
     put_clean(name, sizeof name, &used, p->name);
-    loc_linecol(p->text, loc_find(p, at_key), &line, &col);
+    jsonloc_linecol(p->text, jsonloc_find(p->text, p->len, p->path, p->depth,
+                                          at_key), &line, &col);
     format_path(p, path, sizeof path);
     k = snprintf(p->err->msg, cap, "%s:%d:%d: %s%s", name, line, col, path,
                  path[0] ? ": " : "");
@@ -1639,7 +1425,7 @@ int scene_parse(const char *json, size_t len, const char *name,
                  "of scene JSON, got %zu", p.name, RT_MAX_SCENE_BYTES, len);
         goto fail;
     }
-    if (loc_ws(json, json + len) == json + len) {
+    if (jsonloc_skip_space(json, json + len) == json + len) {
         snprintf(err->msg, sizeof err->msg, "%s:1:1: expected a JSON object, "
                  "got an empty file", p.name);
         goto fail;
