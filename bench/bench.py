@@ -416,7 +416,7 @@ class Bench:
 
     def daemon_measure(self, addr, sock, sph, fig3):
         res = {}
-        pairs = 1 if self.quick else 9    # sub-second jobs: noisy
+        pairs = 1 if self.quick else 11   # sub-second jobs: noisy
         if self.quick:
             e2e = [('fig3', 'fig3 240x135, 4 spp', fig3, 240, 135, 4)]
         else:
@@ -431,27 +431,38 @@ class Bench:
         # TCP loopback is a remote client's path without the network
         for key, label, scene, w, h, spp in e2e:
             self.log('daemon: end to end, %s' % label)
-            one, dae, tcp = [], [], []
+            rounds = []         # (one-shot, local socket, TCP) walls
             for i in range(pairs):
                 r = self.tessera_render(scene, w, h, spp, tag='e2e')
-                if r:
-                    one.append(r['wall'])
+                got = [r['wall'] if r else None]
                 out = os.path.join(self.tmp, 'e2e.client.exr')
-                for server, walls in ((sock, dae), (addr, tcp)):
+                for server in (sock, addr):
                     wall, _, rc, _ = self.spawn(
                         [self.tessera, '--server', server, '-q', 'submit',
                          scene, '-o', out, '--width', str(w), '--height',
                          str(h), '--spp', str(spp)], logname='e2e.client')
-                    if rc == 0:
-                        walls.append(wall)
+                    got.append(wall if rc == 0 else None)
+                rounds.append(got)
+            one = [g[0] for g in rounds]
             row = dict(key=key, label=label, oneshot=stats_of(one),
-                       daemon=stats_of(dae), daemon_tcp=stats_of(tcp))
-            for suffix, walls in (('', dae), ('_tcp', tcp)):
-                if one and walls:
-                    row['overhead' + suffix] = (statistics.median(walls) /
-                                                statistics.median(one) - 1)
-                    # the least disturbed run of each: less noise
-                    row['overhead_min' + suffix] = min(walls) / min(one) - 1
+                       daemon=stats_of([g[1] for g in rounds]),
+                       daemon_tcp=stats_of([g[2] for g in rounds]),
+                       rounds=rounds)
+            for k, suffix in ((1, ''), (2, '_tcp')):
+                paired = [g[k] / g[0] - 1 for g in rounds
+                          if g[0] is not None and g[k] is not None]
+                walls = [g[k] for g in rounds if g[k] is not None]
+                ones = [x for x in one if x is not None]
+                if not paired:
+                    continue
+                # each round's three runs are neighbours in time and see
+                # the same machine: the median of the rounds' ratios is
+                # what disturbances move least (the target); the ratio of
+                # medians and of minima are shown beside it
+                row['overhead' + suffix] = statistics.median(paired)
+                row['overhead_med' + suffix] = (statistics.median(walls) /
+                                                statistics.median(ones) - 1)
+                row['overhead_min' + suffix] = min(walls) / min(ones) - 1
             rows.append(row)
         res['end_to_end'] = rows
 
@@ -539,8 +550,8 @@ class Bench:
             ('mesh scene: total rays/s >= 70% of the Embree probe\'s '
              'single-ray rate (both threads)', pr.get('share_of_single'),
              lambda v: v >= TARGETS['probe_share'], '{:.0%}'.format),
-            ('daemon overhead <= 5% (worst end-to-end scene, of medians; '
-             'the local socket, the client\'s default on the host)',
+            ('daemon overhead <= 5% (worst end-to-end scene, median of the '
+             'rounds; the local socket, the client\'s default on the host)',
              max(ov) if ov and None not in ov else None,
              lambda v: v <= TARGETS['daemon_overhead'], pct),
             ('fig3: first tile within 50 ms of accepted (median)',
@@ -862,23 +873,25 @@ def report(res):
         L.append('')
         L.append('End to end: `tessera submit` (upload, queue, render, '
                  'stream, write) against `tesserad render` of the same '
-                 'frame, alternating one-shot, local socket, TCP loopback; '
+                 'frame, in rounds of one-shot, local socket, TCP loopback; '
                  'wall seconds. On the local socket the daemon copies the '
                  'meshes from the client\'s open files; over TCP they are '
-                 'uploaded.')
+                 'uploaded. Overhead: the median of the rounds\' ratios '
+                 '(the target), the ratio of the medians, of the minima.')
         L.append('')
 
         def pct_of(r, k):
             return '%+.1f%%' % (100 * r[k]) if k in r else '—'
         head(L, 'scene', 'one-shot s', 'local socket s', 'TCP s',
-             'overhead, socket (of medians / minima)',
-             'overhead, TCP (of medians / minima)')
+             'overhead, socket: rounds / medians / minima',
+             'overhead, TCP: rounds / medians / minima')
         for r in d.get('end_to_end', []):
-            L.append('| %s | %s | %s | %s | %s / %s | %s / %s |' % (
+            L.append('| %s | %s | %s | %s | %s / %s / %s | %s / %s / %s |' % (
                 r['label'], wall_txt(r['oneshot']), wall_txt(r['daemon']),
-                wall_txt(r['daemon_tcp']) if 'daemon_tcp' in r else '—',
-                pct_of(r, 'overhead'), pct_of(r, 'overhead_min'),
-                pct_of(r, 'overhead_tcp'), pct_of(r, 'overhead_min_tcp')))
+                wall_txt(r.get('daemon_tcp')),
+                pct_of(r, 'overhead'), pct_of(r, 'overhead_med'),
+                pct_of(r, 'overhead_min'), pct_of(r, 'overhead_tcp'),
+                pct_of(r, 'overhead_med_tcp'), pct_of(r, 'overhead_min_tcp')))
         L.append('')
         ft = d.get('first_tile')
         if ft:
