@@ -35,10 +35,12 @@
  * Upload files that are no longer needed wait in tmp/free-<n> to be
  * overwritten by the next uploads instead of being deleted. A new file's
  * pages must be allocated (and its blocks too) while the client waits; an
- * old one's are still there, so writing into it costs only the copy: a
- * 24 MB mesh uploads in about 11 ms instead of 19 ms here. (PostgreSQL
- * recycles its WAL segments for the same reason.) The pool is small and
- * emptied at start with the rest of tmp/.
+ * old one's are still there, so writing into it costs only the copy:
+ * receiving 24 MB over loopback took about 11 ms into a reused file
+ * against 19 ms into a new one. (PostgreSQL recycles its WAL segments for
+ * the same reason.) The pool is small and emptied at start with the rest
+ * of tmp/. Its files are the daemon's (0600): what one upload leaves in
+ * one is overwritten or cut off before the next job can read it.
  */
 #define POOL_FILES 4
 #define POOL_BYTES (1024ull * 1024 * 1024)
