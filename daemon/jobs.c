@@ -618,9 +618,12 @@ static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
         ssize_t k = copy_file_range(in, &ioff, out, &ooff, (size_t)(n - done), 0);
         if (k < 0 && errno == EINTR)
             continue;
+        /* not here (another file system, an old kernel, a seccomp
+         * filter that answers EPERM): the buffered loop below */
         if (k < 0 && done == 0 && (errno == EXDEV || errno == EINVAL ||
-                                   errno == EOPNOTSUPP || errno == ENOSYS))
-            break;              /* not here: the buffered loop below */
+                                   errno == EOPNOTSUPP || errno == ENOSYS ||
+                                   errno == EPERM))
+            break;
         if (k < 0) {
             snprintf(err, errlen, "%s: cannot copy the file: %s", name, strerror(errno));
             return -1;

@@ -73,6 +73,17 @@ check "over the Unix socket the daemon reads the mesh from the open file" sh -c 
         --width 160 --height 90 &&
     '$EXRCHECK' same '$T_TMP/mu.exr' '$T_TMP/m-ref.exr' &&
     grep -q 'bytes of attachments copied from the client.s files' '$D_LOG'"
+# from another file system (tmpfs) copy_file_range says EXDEV: the daemon
+# copies through a buffer instead
+if [ -d /dev/shm ] && [ -w /dev/shm ]; then
+    shm=$(mktemp -d /dev/shm/tessera-test.XXXXXX)
+    cp "$T_TMP/m.json" "$T_TMP/m.tmsh" "$shm/"
+    check "a mesh passed from another file system renders the same" sh -c "
+        '$TESSERA' -q --server '$D_SOCK' submit '$shm/m.json' -o '$T_TMP/mshm.exr' \
+            --width 160 --height 90 &&
+        '$EXRCHECK' same '$T_TMP/mshm.exr' '$T_TMP/m-ref.exr'"
+    rm -rf "$shm"
+fi
 sed 's/"m\.tmsh"/"gone.tmsh"/' "$T_TMP/m.json" >"$T_TMP/gone.json"
 check_fails "a missing mesh file: 66, with the place" 66 \
     'gone.json:[0-9]+:[0-9]+: objects\[1\]\.file: cannot read .*gone\.tmsh' \
