@@ -1,13 +1,12 @@
 /*
- * server.c -- the event loop: listeners, connections, frames, streams.
+ * server.c -- the event loop: listeners, connections, frames, requests.
  *
  * One thread owns every socket. Each connection is a small state machine
  * (handshake, ready, uploading) driven by conn_input(), which takes whole
  * frames out of its receive buffer: a header is read whole and its length
  * checked against the type's limit before its payload is buffered. Replies
- * go into a bounded output queue; tiles are pulled from the spool into it
- * only while it is nearly empty, so a slow reader holds a few tiles in
- * memory, never a whole image, and never delays anyone else.
+ * go into a bounded output queue, which stream.c fills with a job's tiles
+ * only while it is nearly empty (the connection itself is conn.h).
  *
  * Work reaches the render threads through jobs.c; their news comes back
  * as events on an eventfd. Nothing here renders, validates scenes or
@@ -34,6 +33,7 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include "daemon/conn.h"
 #include "daemon/daemon.h"
 #include "daemon/jobs.h"
 #include "daemon/listen.h"
@@ -43,10 +43,6 @@
 #include "daemon/server.h"
 #include "proto/proto.h"
 #include "render/render.h"
-
-/* Refill a connection's output with tiles only below this many pending
- * bytes: enough to keep a fast link busy, little for a slow one to pin. */
-#define OUT_LOW_WATER   (2u * 1024u * 1024u)
 
 /* Loop tick: timeouts and progress pacing are checked this often. */
 #define TICK_MS         100
@@ -58,53 +54,6 @@
  * a worker (16% of a 1080p job on 2 cores before this). Everything else
  * (accepted, started, finished) comes through urgent_fd, at once. */
 #define WAKE_COALESCE_MS 5
-
-enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
-
-typedef struct stream {
-    job *j;
-    uint64_t job_id;
-    uint32_t flags;             /* PROTO_STREAM_* */
-    uint32_t tag;               /* of the request that opened it */
-    uint8_t *sent;              /* tiles the client has */
-    uint32_t ntiles, nsent, scan;
-    int info_sent;
-    int64_t last_progress_ms;
-    uint32_t last_progress_done;
-    uint8_t last_progress_state;
-} stream;
-
-typedef struct conn {
-    uint64_t id;
-    int fd;
-    int is_unix;
-    uint16_t version;           /* chosen at HELLO */
-    enum conn_state state;
-    char owner[64];
-    char peer[80];
-    uint8_t *rbuf;
-    size_t rlen, rcap;
-    proto_buf out;
-    int want_out;               /* EPOLLOUT is armed */
-    int closing;                /* close once out is flushed */
-    int64_t drain_ms;           /* when the write side was shut after a
-                                 * fatal error; input is discarded */
-    stream streams[PROTO_MAX_STREAMS];
-    int nstreams;
-    /* upload */
-    int upload_fd;
-    uint64_t upload_total, upload_got;  /* bytes to come as DATA, and come */
-    uint64_t upload_size;       /* of the whole upload file */
-    uint32_t upload_tag;        /* DATA and SUBMIT_END must carry it */
-    jobs_submission *pending;
-    int awaiting;               /* submissions handed to intake */
-    /* file descriptors received (Unix socket), for a SUBMIT with FILES */
-    int fds[PROTO_MAX_ATTACHMENTS];
-    uint32_t nfds;
-    int64_t created_ms, last_rx_ms, stall_ms;
-    int64_t upload_start_ms;    /* READY sent */
-    struct conn *next;
-} conn;
 
 static struct {
     config cfg;
@@ -119,7 +68,6 @@ static struct {
     uint64_t next_conn_id;
     int stopping;
     spool *sp;
-    uint8_t *tilebuf;           /* one maximal tile, for spool reads */
 } S;
 
 static void conn_close(conn *c, const char *why);
@@ -162,7 +110,7 @@ static int flush_out(conn *c)
 /* Queues m. A message that does not fit the output cap means the peer
  * stopped reading long ago: the connection is closed (nothing more would
  * get through). */
-static int send_msg(conn *c, proto_msg *m)
+int conn_send(conn *c, proto_msg *m)
 {
     proto_err err;
     if (proto_encode(&c->out, m, &err) < 0) {
@@ -176,25 +124,25 @@ static int send_msg(conn *c, proto_msg *m)
 
 /* Queues an ERROR frame for e; a fatal one closes the connection once the
  * output is flushed. */
-static void send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e)
+void conn_send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e)
 {
     proto_msg m = {.type = PROTO_ERROR, .tag = tag};
     m.u.error.job_id = job_id;
     m.u.error.code = e->code;
     m.u.error.fatal = e->fatal;
     m.u.error.message = proto_str_from(e->msg);
-    send_msg(c, &m);
+    conn_send(c, &m);
     if (e->fatal)
         c->closing = 1;
 }
 
 /* The same with the code's default fatality. */
-static void send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
-                       const char *msg)
+void conn_send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
+                     const char *msg)
 {
     proto_err e;
     proto_err_set(&e, code, "%s", msg);
-    send_err(c, tag, job_id, &e);
+    conn_send_err(c, tag, job_id, &e);
 }
 
 /* An error that ends the connection whatever its code's default. */
@@ -203,204 +151,10 @@ static void fatal_error(conn *c, uint32_t tag, uint16_t code, const char *msg)
     proto_err e;
     proto_err_set(&e, code, "%s", msg);
     e.fatal = 1;
-    send_err(c, tag, 0, &e);
+    conn_send_err(c, tag, 0, &e);
 }
 
-/* --- streams --------------------------------------------------------- */
-
-static void stream_close(conn *c, int k)
-{
-    stream *s = &c->streams[k];
-    jobs_release(s->j);
-    free(s->sent);
-    c->streams[k] = c->streams[--c->nstreams];
-    memset(&c->streams[c->nstreams], 0, sizeof(stream));
-}
-
-/* Opens a stream of job id on c. have (may be empty) marks tiles the client
- * already holds. Returns 0, or -1 after sending an ERROR. */
-static int stream_open(conn *c, uint32_t tag, uint64_t id, uint32_t flags,
-                       const proto_bytes *have)
-{
-    for (int k = 0; k < c->nstreams; k++)
-        if (c->streams[k].job_id == id) {
-            send_error(c, tag, id, PROTO_E_BAD_REQUEST,
-                       "this connection already streams that job");
-            return -1;
-        }
-    if (c->nstreams == PROTO_MAX_STREAMS) {
-        send_error(c, tag, id, PROTO_E_BUSY, "too many jobs streamed on one "
-                   "connection");
-        return -1;
-    }
-    job *j = jobs_acquire(id);
-    if (!j) {
-        char msg[64];
-        snprintf(msg, sizeof msg, "no job %" PRIu64, id);
-        send_error(c, tag, id, PROTO_E_NO_SUCH_JOB, msg);
-        return -1;
-    }
-    stream *s = &c->streams[c->nstreams];
-    memset(s, 0, sizeof *s);
-    s->j = j;
-    s->job_id = id;
-    s->flags = flags;
-    s->tag = tag;
-    s->ntiles = jobs_ntiles(j);
-    s->sent = calloc(proto_bitmap_bytes(s->ntiles), 1);
-    if (!s->sent) {
-        jobs_release(j);
-        send_error(c, tag, id, PROTO_E_INTERNAL, "out of memory");
-        return -1;
-    }
-    if (have && have->len) {
-        proto_attach a = {.job_id = id, .flags = flags, .have = *have};
-        proto_err err;
-        if (proto_attach_check(&a, s->ntiles, &err) < 0) {
-            free(s->sent);
-            jobs_release(j);
-            send_err(c, tag, id, &err);
-            return -1;
-        }
-        memcpy(s->sent, have->ptr, have->len);
-        for (uint32_t i = 0; i < s->ntiles; i++)
-            s->nsent += (uint32_t)proto_bitmap_get(s->sent, have->len, i);
-    }
-    c->nstreams++;
-    return 0;
-}
-
-static void fill_progress(proto_msg *m, uint32_t tag, const jobs_snapshot *snap)
-{
-    memset(m, 0, sizeof *m);
-    m->type = PROTO_PROGRESS;
-    m->tag = tag;
-    proto_progress *p = &m->u.progress;
-    p->job_id = snap->info.job_id;
-    p->tiles_done = snap->info.tiles_done;
-    p->tiles_total = snap->info.tiles_total;
-    p->rays = snap->info.rays;
-    p->elapsed_ms = snap->info.elapsed_ms;
-    p->eta_ms = snap->info.eta_ms;
-    p->queue_pos = snap->info.queue_pos;
-    p->state = snap->info.state;
-}
-
-/* Moves stream k forward: image info, tiles while the output has room,
- * paced progress, and the end. Returns 1 if the stream closed. */
-static int stream_pump(conn *c, int k, int64_t now)
-{
-    stream *s = &c->streams[k];
-    jobs_snapshot snap;
-    proto_msg m;
-
-    if (jobs_snapshot_get(s->job_id, &snap) < 0) {
-        send_error(c, s->tag, s->job_id, PROTO_E_NO_SUCH_JOB,
-                   "the job expired while streaming");
-        stream_close(c, k);
-        return 1;
-    }
-    if (!s->info_sent) {
-        memset(&m, 0, sizeof m);
-        m.type = PROTO_IMAGE_INFO;
-        m.tag = s->tag;
-        m.u.image_info = snap.image;
-        if (send_msg(c, &m) < 0)
-            return 0;
-        s->info_sent = 1;
-        if (s->flags & PROTO_STREAM_PROGRESS) {     /* right away (5.4) */
-            fill_progress(&m, s->tag, &snap);
-            if (send_msg(c, &m) < 0)
-                return 0;
-            s->last_progress_ms = now;
-            s->last_progress_done = snap.info.tiles_done;
-            s->last_progress_state = snap.info.state;
-        }
-    }
-    int drained = 1;    /* every finished tile is out (or queued) */
-    if (s->flags & PROTO_STREAM_TILES) {
-        while (s->nsent < s->ntiles) {
-            if (proto_buf_size(&c->out) >= OUT_LOW_WATER) {
-                drained = 0;    /* the rest when the output has room */
-                break;
-            }
-            size_t bl = proto_bitmap_bytes(s->ntiles);
-            while (s->scan < s->ntiles && proto_bitmap_get(s->sent, bl, s->scan))
-                s->scan++;
-            uint32_t i = s->scan;
-            while (i < s->ntiles && (proto_bitmap_get(s->sent, bl, i) ||
-                                     !jobs_tile_done(s->j, i)))
-                i++;
-            if (i >= s->ntiles)
-                break;          /* nothing new rendered yet */
-            int64_t n = jobs_tile_read(s->j, i, S.tilebuf, PROTO_MAX_TILE_BYTES);
-            if (n < 0) {
-                log_warnx("job %" PRIu64 ": tile %u unreadable in the spool",
-                          s->job_id, i);
-                send_error(c, s->tag, s->job_id, PROTO_E_INTERNAL,
-                           "a tile could not be read from the spool");
-                stream_close(c, k);
-                return 1;
-            }
-            memset(&m, 0, sizeof m);
-            m.type = PROTO_TILE;
-            m.tag = s->tag;
-            m.u.tile.job_id = s->job_id;
-            m.u.tile.tx = i % snap.image.tiles_x;
-            m.u.tile.ty = i / snap.image.tiles_x;
-            m.u.tile.chunk.ptr = S.tilebuf;
-            m.u.tile.chunk.len = (uint32_t)n;
-            if (send_msg(c, &m) < 0) {
-                drained = 0;
-                break;
-            }
-            proto_bitmap_set(s->sent, bl, i);
-            s->nsent++;
-        }
-    }
-    int final = snap.info.state == PROTO_JOB_DONE ||
-                snap.info.state == PROTO_JOB_FAILED ||
-                snap.info.state == PROTO_JOB_CANCELLED;
-    if ((s->flags & PROTO_STREAM_PROGRESS) && !final &&
-        (snap.info.tiles_done != s->last_progress_done ||
-         snap.info.state != s->last_progress_state ||
-         now - s->last_progress_ms >= PROTO_PROGRESS_MAX_S * 1000) &&
-        now - s->last_progress_ms >= PROTO_PROGRESS_MIN_MS) {
-        fill_progress(&m, s->tag, &snap);
-        if (send_msg(c, &m) == 0) {
-            s->last_progress_ms = now;
-            s->last_progress_done = snap.info.tiles_done;
-            s->last_progress_state = snap.info.state;
-        }
-    }
-    /* the end comes after every finished tile the client lacks: all of
-     * them for DONE (PROTOCOL.md 5.4) */
-    if (final && drained && (snap.info.state != PROTO_JOB_DONE ||
-                             !(s->flags & PROTO_STREAM_TILES) ||
-                             s->nsent == s->ntiles)) {
-        /* a last PROGRESS shows the final count, unless one just went out
-         * (END carries the totals anyway) */
-        if ((s->flags & PROTO_STREAM_PROGRESS) &&
-            now - s->last_progress_ms >= PROTO_PROGRESS_MIN_MS &&
-            snap.info.tiles_done != s->last_progress_done) {
-            fill_progress(&m, s->tag, &snap);
-            send_msg(c, &m);
-        }
-        memset(&m, 0, sizeof m);
-        m.type = PROTO_END;
-        m.tag = s->tag;
-        m.u.end.job_id = s->job_id;
-        m.u.end.rays = snap.info.rays;
-        m.u.end.elapsed_ms = snap.info.elapsed_ms;
-        m.u.end.state = snap.info.state;
-        m.u.end.message = proto_str_from(snap.message);
-        if (send_msg(c, &m) < 0)
-            return 0;
-        stream_close(c, k);
-        return 1;
-    }
-    return 0;
-}
+/* --- streams (stream.c) ---------------------------------------------- */
 
 /* Moves every stream of c forward and writes what the socket takes. A
  * connection marked closing only flushes, and is closed once its output
@@ -498,7 +252,7 @@ static uint32_t take_files(conn *c, const proto_submit *sb, int *files,
     if (!msg[0])
         return n;
     close_files(files, n);
-    send_error(c, tag, 0, PROTO_E_BAD_REQUEST, msg);
+    conn_send_error(c, tag, 0, PROTO_E_BAD_REQUEST, msg);
     return UINT32_MAX;
 }
 
@@ -508,7 +262,7 @@ static void on_submit(conn *c, const proto_msg *m)
     char err[512];
 
     if (sb->pixel_type != PROTO_PIXEL_HALF && sb->pixel_type != PROTO_PIXEL_FLOAT) {
-        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, "SUBMIT: pixel type must be "
+        conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, "SUBMIT: pixel type must be "
                    "1 (half) or 2 (float)");
         return;
     }
@@ -516,7 +270,7 @@ static void on_submit(conn *c, const proto_msg *m)
     for (uint32_t i = 0; i < sb->nattachments; i++)
         total += sb->attachments[i].size;
     if (total > PROTO_MAX_SCENE_BYTES + PROTO_MAX_UPLOAD_BYTES) {
-        send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
+        conn_send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
         return;
     }
     /* the descriptors received so far belong to this SUBMIT, or to none */
@@ -536,7 +290,7 @@ static void on_submit(conn *c, const proto_msg *m)
         r.u.accepted.flags = PROTO_ACCEPTED_EXISTING;
         if (jobs_snapshot_get(same, &snap) == 0)
             r.u.accepted.queue_pos = snap.info.queue_pos;
-        send_msg(c, &r);
+        conn_send(c, &r);
         close_files(files, nfiles);
         if (sb->flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
             stream_open(c, m->tag, same, sb->flags, NULL);
@@ -545,13 +299,13 @@ static void on_submit(conn *c, const proto_msg *m)
     proto_err qerr;
     if (jobs_may_queue(c->owner, &qerr) < 0) {
         close_files(files, nfiles);
-        send_err(c, m->tag, 0, &qerr);
+        conn_send_err(c, m->tag, 0, &qerr);
         return;
     }
     jobs_submission *js = calloc(1, sizeof *js);
     if (!js) {
         close_files(files, nfiles);
-        send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
+        conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
         return;
     }
     js->nfiles = nfiles;
@@ -578,7 +332,7 @@ static void on_submit(conn *c, const proto_msg *m)
     probe.width = probe.height = 1;
     if (exrio_info_check(&probe, err, sizeof err) < 0) {
         jobs_submission_free(js);
-        send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
+        conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
         return;
     }
     mt->scene_size = sb->scene_size;
@@ -596,7 +350,7 @@ static void on_submit(conn *c, const proto_msg *m)
     if (c->upload_fd < 0) {
         jobs_submission_free(js);
         log_warnx("upload: %s", err);
-        send_error(c, m->tag, 0, PROTO_E_INTERNAL, "the spool cannot take uploads");
+        conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "the spool cannot take uploads");
         return;
     }
     c->pending = js;
@@ -609,7 +363,7 @@ static void on_submit(conn *c, const proto_msg *m)
     c->state = C_UPLOAD;
     proto_msg r = {.type = PROTO_READY, .tag = m->tag};
     r.u.ready.upload_bytes = c->upload_total;
-    send_msg(c, &r);
+    conn_send(c, &r);
 }
 
 static void on_data(conn *c, const proto_msg *m)
@@ -697,7 +451,7 @@ static void on_list(conn *c, const proto_msg *m)
     if (!l.jobs || !l.snaps) {
         free(l.jobs);
         free(l.snaps);
-        send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
+        conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
         return;
     }
     uint32_t total = jobs_foreach(m->u.list.state_mask, cap, list_one, &l);
@@ -705,7 +459,7 @@ static void on_list(conn *c, const proto_msg *m)
     r.u.list_reply.total = total;
     r.u.list_reply.count = l.n;
     r.u.list_reply.jobs = l.jobs;
-    send_msg(c, &r);
+    conn_send(c, &r);
     free(l.jobs);
     free(l.snaps);
 }
@@ -728,7 +482,7 @@ static void on_request(conn *c, const proto_msg *m)
         r.type = PROTO_PONG;
         r.tag = m->tag;
         r.u.ping = m->u.ping;
-        send_msg(c, &r);
+        conn_send(c, &r);
         return;
     case PROTO_SUBMIT:
         on_submit(c, m);
@@ -743,13 +497,13 @@ static void on_request(conn *c, const proto_msg *m)
         if (!snap || jobs_snapshot_get(m->u.job.job_id, snap) < 0) {
             char msg[64];
             snprintf(msg, sizeof msg, "no job %" PRIu64, m->u.job.job_id);
-            send_error(c, m->tag, m->u.job.job_id, PROTO_E_NO_SUCH_JOB, msg);
+            conn_send_error(c, m->tag, m->u.job.job_id, PROTO_E_NO_SUCH_JOB, msg);
         } else {
             memset(&r, 0, sizeof r);
             r.type = PROTO_STATUS_REPLY;
             r.tag = m->tag;
             r.u.status = snap->info;
-            send_msg(c, &r);
+            conn_send(c, &r);
         }
         free(snap);
         return;
@@ -778,7 +532,7 @@ static void on_request(conn *c, const proto_msg *m)
         }
         free(snap);
         if (rc < 0) {
-            send_err(c, m->tag, id, &err);
+            conn_send_err(c, m->tag, id, &err);
             return;
         }
         memset(&r, 0, sizeof r);
@@ -786,11 +540,11 @@ static void on_request(conn *c, const proto_msg *m)
         r.tag = m->tag;
         r.u.ok.job_id = id;
         r.u.ok.state = state;
-        send_msg(c, &r);
+        conn_send(c, &r);
         return;
     }
     default:
-        send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "that message is not expected "
+        conn_send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "that message is not expected "
                    "from a client now");
         return;
     }
@@ -804,12 +558,12 @@ static void on_hello(conn *c, const proto_msg *m)
         snprintf(msg, sizeof msg, "this server speaks protocol versions %d to %d; "
                  "the client offered %u to %u", PROTO_VERSION_MIN, PROTO_VERSION,
                  h->min_version, h->max_version);
-        send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
+        conn_send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
         c->closing = 1;
         return;
     }
     if (h->auth_method != PROTO_AUTH_NONE || h->credentials.len != 0) {
-        send_error(c, m->tag, 0, PROTO_E_AUTH, h->auth_method != PROTO_AUTH_NONE ?
+        conn_send_error(c, m->tag, 0, PROTO_E_AUTH, h->auth_method != PROTO_AUTH_NONE ?
                    "no authentication method is enabled on this server; use "
                    "method 0 (none)" : "method 0 (none) takes no credentials");
         c->closing = 1;
@@ -821,7 +575,7 @@ static void on_hello(conn *c, const proto_msg *m)
     char sw[PROTO_MAX_SOFTWARE];
     snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
     r.u.hello_ok.software = proto_str_from(sw);
-    send_msg(c, &r);
+    conn_send(c, &r);
     c->state = C_READY;
     log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
 }
@@ -832,7 +586,7 @@ static void on_frame(conn *c, const proto_msg *m)
     switch (c->state) {
     case C_HANDSHAKE:
         if (m->type != PROTO_HELLO) {
-            send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "the first message must "
+            conn_send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "the first message must "
                        "be HELLO");
             c->closing = 1;
             return;
@@ -861,7 +615,7 @@ static void on_frame(conn *c, const proto_msg *m)
     case C_READY:
         if (m->type == PROTO_HELLO || m->type == PROTO_DATA ||
             m->type == PROTO_SUBMIT_END) {
-            send_error(c, m->tag, 0, PROTO_E_SEQUENCE, m->type == PROTO_HELLO ?
+            conn_send_error(c, m->tag, 0, PROTO_E_SEQUENCE, m->type == PROTO_HELLO ?
                        "HELLO was already received" : "no upload in progress");
             return;
         }
@@ -879,11 +633,11 @@ static void conn_input(conn *c)
         proto_err err;
         if (proto_header_parse(c->rbuf + pos, &h, &err) < 0) {
             err.fatal = 1;      /* no way to find the next frame */
-            send_err(c, 0, 0, &err);
+            conn_send_err(c, 0, 0, &err);
             break;
         }
         if (!proto_type_from_client(h.type)) {
-            send_error(c, h.tag, 0, PROTO_E_SEQUENCE, "that message type only "
+            conn_send_error(c, h.tag, 0, PROTO_E_SEQUENCE, "that message type only "
                        "travels from server to client");
             c->closing = 1;
             break;
@@ -897,7 +651,7 @@ static void conn_input(conn *c)
                 pos = 0;
                 uint8_t *nb = realloc(c->rbuf, need);
                 if (!nb) {
-                    send_error(c, h.tag, 0, PROTO_E_INTERNAL, "out of memory");
+                    conn_send_error(c, h.tag, 0, PROTO_E_INTERNAL, "out of memory");
                     c->closing = 1;
                     break;
                 }
@@ -914,7 +668,7 @@ static void conn_input(conn *c)
                 err.fatal = 1;
             if (c->state == C_UPLOAD)
                 upload_reset(c);
-            send_err(c, h.tag, 0, &err);
+            conn_send_err(c, h.tag, 0, &err);
         } else {
             c->last_rx_ms = jobs_now_ms();
             on_frame(c, &m);
@@ -1153,7 +907,7 @@ static void on_jobs_events(void)
             if (c) {
                 c->awaiting--;
                 if (e->kind == JOBS_EV_REJECTED) {
-                    send_err(c, e->tag, 0, &e->err);
+                    conn_send_err(c, e->tag, 0, &e->err);
                 } else {
                     jobs_snapshot snap;
                     proto_msg m = {.type = PROTO_ACCEPTED, .tag = e->tag};
@@ -1161,7 +915,7 @@ static void on_jobs_events(void)
                     m.u.accepted.flags = e->existing ? PROTO_ACCEPTED_EXISTING : 0;
                     if (jobs_snapshot_get(e->job_id, &snap) == 0)
                         m.u.accepted.queue_pos = snap.info.queue_pos;
-                    send_msg(c, &m);
+                    conn_send(c, &m);
                     if (e->stream_flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
                         stream_open(c, e->tag, e->job_id, e->stream_flags, NULL);
                 }
@@ -1192,12 +946,12 @@ static void on_tick(int64_t now)
         if (!c->closing && c->state == C_HANDSHAKE &&
             now - c->created_ms > (int64_t)S.cfg.handshake_timeout * 1000) {
             log_debug("%s: no HELLO in time", c->peer);
-            send_error(c, 0, 0, PROTO_E_TIMEOUT, "no HELLO in time");
+            conn_send_error(c, 0, 0, PROTO_E_TIMEOUT, "no HELLO in time");
         } else if (!c->closing && c->nstreams == 0 && !c->awaiting &&
                    now - c->last_rx_ms > (int64_t)S.cfg.idle_timeout * 1000) {
             /* an upload that stalls for as long counts as idle too */
             log_debug("%s: idle for too long", c->peer);
-            send_error(c, 0, 0, PROTO_E_TIMEOUT, "idle for too long");
+            conn_send_error(c, 0, 0, PROTO_E_TIMEOUT, "idle for too long");
         }
         if (c->nstreams || c->closing)
             conn_pump(c, now);
@@ -1319,8 +1073,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     S.tcp_fd = S.unix_fd = S.wake_fd = S.sig_fd = S.ep = S.modbus_fd = -1;
     notify_init();
 
-    S.tilebuf = malloc(PROTO_MAX_TILE_BYTES);
-    if (!S.tilebuf)
+    if (stream_init() < 0)
         fatalx(EX_OSERR, "out of memory");
     S.sp = spool_open(cfg->spool, err, sizeof err);
     if (!S.sp)
@@ -1456,7 +1209,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     notify_stopping();
     for (conn *c = S.conns, *cn; c; c = cn) {
         cn = c->next;
-        send_error(c, 0, 0, PROTO_E_SHUTDOWN, "the server is stopping");
+        conn_send_error(c, 0, 0, PROTO_E_SHUTDOWN, "the server is stopping");
         flush_out(c);
         conn_close(c, "shutdown");
     }
@@ -1474,7 +1227,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     close(S.urgent_fd);
     close(S.sig_fd);
     spool_close(S.sp);
-    free(S.tilebuf);
+    stream_fini();
     log_info("tesserad stopped");
     return status;
 }

@@ -1,0 +1,90 @@
+/*
+ * conn.h -- a client connection of the event loop, shared by server.c
+ * (which owns connections, their input and their requests) and stream.c
+ * (which streams jobs into their output). Internal to daemon/; everything
+ * here runs on the event loop's thread.
+ */
+#ifndef TESSERA_CONN_H
+#define TESSERA_CONN_H
+
+#include <stdint.h>
+
+#include "daemon/jobs.h"
+#include "proto/proto.h"
+
+enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
+
+typedef struct stream {
+    job *j;
+    uint64_t job_id;
+    uint32_t flags;             /* PROTO_STREAM_* */
+    uint32_t tag;               /* of the request that opened it */
+    uint8_t *sent;              /* tiles the client has */
+    uint32_t ntiles, nsent, scan;
+    int info_sent;
+    int64_t last_progress_ms;
+    uint32_t last_progress_done;
+    uint8_t last_progress_state;
+} stream;
+
+typedef struct conn {
+    uint64_t id;
+    int fd;
+    int is_unix;
+    uint16_t version;           /* chosen at HELLO */
+    enum conn_state state;
+    char owner[64];
+    char peer[80];
+    uint8_t *rbuf;
+    size_t rlen, rcap;
+    proto_buf out;
+    int want_out;               /* EPOLLOUT is armed */
+    int closing;                /* close once out is flushed */
+    int64_t drain_ms;           /* when the write side was shut after a
+                                 * fatal error; input is discarded */
+    stream streams[PROTO_MAX_STREAMS];
+    int nstreams;
+    /* upload */
+    int upload_fd;
+    uint64_t upload_total, upload_got;  /* bytes to come as DATA, and come */
+    uint64_t upload_size;       /* of the whole upload file */
+    uint32_t upload_tag;        /* DATA and SUBMIT_END must carry it */
+    jobs_submission *pending;
+    int awaiting;               /* submissions handed to intake */
+    /* file descriptors received (Unix socket), for a SUBMIT with FILES */
+    int fds[PROTO_MAX_ATTACHMENTS];
+    uint32_t nfds;
+    int64_t created_ms, last_rx_ms, stall_ms;
+    int64_t upload_start_ms;    /* READY sent */
+    struct conn *next;
+} conn;
+
+/* Queues m on c. A message that does not fit the output cap means the
+ * peer stopped reading long ago: c is marked closing. 0, or -1. */
+int conn_send(conn *c, proto_msg *m);
+
+/* Queues an ERROR for e (a fatal one closes c once the output is out), or
+ * for code and msg with the code's default fatality. */
+void conn_send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e);
+void conn_send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
+                     const char *msg);
+
+/* --- stream.c --- */
+
+/* The tile buffer streams read the spool into: 0, or -1 out of memory. */
+int stream_init(void);
+void stream_fini(void);
+
+/* Opens a stream of job id on c. have (may be empty) marks tiles the client
+ * already holds. Returns 0, or -1 after sending an ERROR. */
+int stream_open(conn *c, uint32_t tag, uint64_t id, uint32_t flags,
+                const proto_bytes *have);
+
+/* Closes stream k of c (the last one takes its place). */
+void stream_close(conn *c, int k);
+
+/* Moves stream k forward: image info, tiles while the output has room,
+ * paced progress, and the end. Returns 1 if the stream closed. */
+int stream_pump(conn *c, int k, int64_t now);
+
+#endif
