@@ -1,7 +1,7 @@
 /*
  * conn.h -- a client connection of the event loop, shared by server.c
- * (which owns connections, their input and their requests) and stream.c
- * (which streams jobs into their output). Internal to daemon/; everything
+ * (which owns connections, their input and their requests), upload.c
+ * (submissions) and stream.c (which streams jobs into their output). Internal to daemon/; everything
  * here runs on the event loop's thread.
  */
 #ifndef TESSERA_CONN_H
@@ -10,6 +10,7 @@
 #include <stdint.h>
 
 #include "daemon/jobs.h"
+#include "daemon/spool.h"
 #include "proto/proto.h"
 
 enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
@@ -68,6 +69,25 @@ int conn_send(conn *c, proto_msg *m);
 void conn_send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e);
 void conn_send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
                      const char *msg);
+
+/* Queues a fatal ERROR whatever the code's default, and marks c closing. */
+void conn_fatal(conn *c, uint32_t tag, uint16_t code, const char *msg);
+
+/* --- upload.c --- */
+
+/* The spool that uploads go into. */
+void upload_init(spool *sp);
+
+/* SUBMIT (tile: the server's default tile side), DATA and SUBMIT_END. */
+void upload_submit(conn *c, const proto_msg *m, int tile);
+void upload_data(conn *c, const proto_msg *m);
+void upload_end(conn *c, const proto_msg *m);
+
+/* Drops c's upload in progress, if any; c is READY again. */
+void upload_reset(conn *c);
+
+/* Closes n descriptors received for a SUBMIT with FILES. */
+void upload_close_files(const int *fds, uint32_t n);
 
 /* --- stream.c --- */
 

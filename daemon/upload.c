@@ -1,0 +1,277 @@
+/*
+ * upload.c -- a submission on a connection: SUBMIT checked and answered
+ * with READY, the DATA frames written into an upload file of the spool,
+ * SUBMIT_END handing the whole to intake (jobs.c). With FILES (protocol
+ * version 2, Unix socket) the attachments come as open files instead,
+ * checked here and copied by intake (PROTOCOL.md 5.3). Runs on the event
+ * loop's thread (server.c).
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <inttypes.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <sys/statfs.h>
+#include <unistd.h>
+
+#include "daemon/conn.h"
+#include "daemon/log.h"
+#include "render/exrio.h"
+
+static spool *up_sp;            /* where uploads go */
+
+void upload_init(spool *sp)
+{
+    up_sp = sp;
+}
+
+void upload_reset(conn *c)
+{
+    if (c->upload_fd >= 0) {
+        close(c->upload_fd);
+        c->upload_fd = -1;
+    }
+    if (c->pending) {
+        spool_upload_drop(up_sp, c->pending->upload_path);
+        jobs_submission_free(c->pending);
+        c->pending = NULL;
+    }
+    c->state = C_READY;
+}
+
+void upload_close_files(const int *fds, uint32_t n)
+{
+    for (uint32_t i = 0; i < n; i++)
+        close(fds[i]);
+}
+
+/* A file on FUSE is served by a user's process, whose reads may never
+ * return: the one intake thread must not wait on them. */
+static int on_fuse(int fd)
+{
+    struct statfs fs;
+    return fstatfs(fd, &fs) == 0 && fs.f_type == PROTO_FUSE_MAGIC;
+}
+
+/*
+ * A SUBMIT with FILES takes every descriptor received before it: one per
+ * attachment, in manifest order, each a regular file open for reading and
+ * of the declared size (PROTOCOL.md 5.3). Returns their count, or
+ * UINT32_MAX after answering an ERROR (the descriptors are closed then).
+ */
+static uint32_t take_files(conn *c, const proto_submit *sb, int *files,
+                           uint32_t tag)
+{
+    char msg[PROTO_MAX_MESSAGE];
+    uint32_t n = c->nfds;
+
+    memcpy(files, c->fds, n * sizeof *files);
+    c->nfds = 0;
+    msg[0] = '\0';
+    if (!c->is_unix || c->version < 2)
+        snprintf(msg, sizeof msg, "SUBMIT: flag FILES needs protocol version 2 "
+                 "on the Unix socket");
+    else if (sb->nattachments == 0)
+        snprintf(msg, sizeof msg, "SUBMIT: flag FILES without attachments");
+    else if (n != sb->nattachments)
+        snprintf(msg, sizeof msg, "SUBMIT: flag FILES with %u attachments, but "
+                 "%u file descriptors came with it", sb->nattachments, n);
+    for (uint32_t i = 0; !msg[0] && i < n; i++) {
+        struct stat st;
+        int fl = fcntl(files[i], F_GETFL);
+        const proto_attachment *a = &sb->attachments[i];
+        if (fstat(files[i], &st) < 0 || !S_ISREG(st.st_mode))
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file "
+                     "descriptor is not a regular file", (int)a->name.len,
+                     a->name.ptr);
+        else if (fl < 0 || (fl & O_ACCMODE) == O_WRONLY)
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file "
+                     "descriptor is not open for reading", (int)a->name.len,
+                     a->name.ptr);
+        else if (on_fuse(files[i]))
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file is "
+                     "on a FUSE file system; send it as DATA", (int)a->name.len,
+                     a->name.ptr);
+        else if ((uint64_t)st.st_size != a->size)
+            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file has "
+                     "%lld bytes, the manifest says %" PRIu64, (int)a->name.len,
+                     a->name.ptr, (long long)st.st_size, a->size);
+    }
+    if (!msg[0])
+        return n;
+    upload_close_files(files, n);
+    conn_send_error(c, tag, 0, PROTO_E_BAD_REQUEST, msg);
+    return UINT32_MAX;
+}
+
+void upload_submit(conn *c, const proto_msg *m, int tile)
+{
+    const proto_submit *sb = &m->u.submit;
+    char err[512];
+
+    if (sb->pixel_type != PROTO_PIXEL_HALF && sb->pixel_type != PROTO_PIXEL_FLOAT) {
+        conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, "SUBMIT: pixel type must be "
+                   "1 (half) or 2 (float)");
+        return;
+    }
+    uint64_t total = sb->scene_size;
+    for (uint32_t i = 0; i < sb->nattachments; i++)
+        total += sb->attachments[i].size;
+    if (total > PROTO_MAX_SCENE_BYTES + PROTO_MAX_UPLOAD_BYTES) {
+        conn_send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
+        return;
+    }
+    /* the descriptors received so far belong to this SUBMIT, or to none */
+    int files[PROTO_MAX_ATTACHMENTS];
+    uint32_t nfiles = 0;
+    if (sb->flags & PROTO_SUBMIT_FILES) {
+        nfiles = take_files(c, sb, files, m->tag);
+        if (nfiles == UINT32_MAX)
+            return;
+    }
+    uint64_t same = jobs_find_token(c->owner, sb->client_token);
+    if (same) {
+        /* the job exists already: no upload; stream it if asked */
+        proto_msg r = {.type = PROTO_ACCEPTED, .tag = m->tag};
+        jobs_snapshot snap;
+        r.u.accepted.job_id = same;
+        r.u.accepted.flags = PROTO_ACCEPTED_EXISTING;
+        if (jobs_snapshot_get(same, &snap) == 0)
+            r.u.accepted.queue_pos = snap.info.queue_pos;
+        conn_send(c, &r);
+        upload_close_files(files, nfiles);
+        if (sb->flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
+            stream_open(c, m->tag, same, sb->flags, NULL);
+        return;
+    }
+    proto_err qerr;
+    if (jobs_may_queue(c->owner, &qerr) < 0) {
+        upload_close_files(files, nfiles);
+        conn_send_err(c, m->tag, 0, &qerr);
+        return;
+    }
+    jobs_submission *js = calloc(1, sizeof *js);
+    if (!js) {
+        upload_close_files(files, nfiles);
+        conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
+        return;
+    }
+    js->nfiles = nfiles;
+    memcpy(js->files, files, nfiles * sizeof *files);
+    spool_meta *mt = &js->meta;
+    mt->priority = sb->priority;
+    snprintf(mt->label, sizeof mt->label, "%.*s", (int)sb->label.len, sb->label.ptr);
+    snprintf(mt->scene_name, sizeof mt->scene_name, "%.*s",
+             (int)sb->scene_name.len, sb->scene_name.ptr);
+    if (!mt->scene_name[0])
+        snprintf(mt->scene_name, sizeof mt->scene_name, "scene.json");
+    snprintf(mt->owner, sizeof mt->owner, "%s", c->owner);
+    mt->client_token = sb->client_token;
+    mt->ov_width = (int32_t)sb->width;
+    mt->ov_height = (int32_t)sb->height;
+    mt->ov_spp = (int32_t)sb->spp;
+    mt->ov_depth = sb->depth;
+    mt->info.tile_w = sb->tile_w ? (int)sb->tile_w : tile;
+    mt->info.tile_h = sb->tile_h ? (int)sb->tile_h : tile;
+    mt->info.pixel_type = sb->pixel_type;
+    mt->info.compression = sb->compression;
+    /* sizes come from the scene later; check the rest now */
+    exrio_info probe = mt->info;
+    probe.width = probe.height = 1;
+    if (exrio_info_check(&probe, err, sizeof err) < 0) {
+        jobs_submission_free(js);
+        conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
+        return;
+    }
+    mt->scene_size = sb->scene_size;
+    mt->nattach = sb->nattachments;
+    for (uint32_t i = 0; i < sb->nattachments; i++) {
+        snprintf(mt->attach_name[i], sizeof mt->attach_name[i], "%.*s",
+                 (int)sb->attachments[i].name.len, sb->attachments[i].name.ptr);
+        mt->attach_size[i] = sb->attachments[i].size;
+    }
+    js->conn_id = c->id;
+    js->tag = m->tag;
+    js->stream_flags = sb->flags;
+    c->upload_fd = spool_upload_create(up_sp, total, js->upload_path,
+                                       sizeof js->upload_path, err, sizeof err);
+    if (c->upload_fd < 0) {
+        jobs_submission_free(js);
+        log_warnx("upload: %s", err);
+        conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "the spool cannot take uploads");
+        return;
+    }
+    c->pending = js;
+    c->upload_tag = m->tag;
+    /* with FILES only the scene travels; the file is made whole by intake */
+    c->upload_total = nfiles ? sb->scene_size : total;
+    c->upload_size = total;
+    c->upload_got = 0;
+    c->upload_start_ms = jobs_now_ms();
+    c->state = C_UPLOAD;
+    proto_msg r = {.type = PROTO_READY, .tag = m->tag};
+    r.u.ready.upload_bytes = c->upload_total;
+    conn_send(c, &r);
+}
+
+void upload_data(conn *c, const proto_msg *m)
+{
+    const proto_data *d = &m->u.data;
+    if (d->offset != c->upload_got || d->bytes.len > c->upload_total - c->upload_got) {
+        char msg[160];
+        snprintf(msg, sizeof msg, "DATA: offset %" PRIu64 " with %u bytes, "
+                 "expected offset %" PRIu64 " and at most %" PRIu64 " bytes",
+                 d->offset, d->bytes.len, c->upload_got,
+                 c->upload_total - c->upload_got);
+        upload_reset(c);
+        conn_fatal(c, m->tag, PROTO_E_BAD_REQUEST, msg);
+        return;
+    }
+    const uint8_t *p = d->bytes.ptr;
+    size_t n = d->bytes.len;
+    while (n > 0) {
+        ssize_t w = write(c->upload_fd, p, n);
+        if (w < 0 && errno == EINTR)
+            continue;
+        if (w <= 0) {
+            log_warn("upload to the spool");
+            upload_reset(c);
+            conn_fatal(c, m->tag, PROTO_E_INTERNAL, "the spool cannot take "
+                       "the upload (disk full?)");
+            return;
+        }
+        p += w;
+        n -= (size_t)w;
+    }
+    c->upload_got += d->bytes.len;
+}
+
+void upload_end(conn *c, const proto_msg *m)
+{
+    if (c->upload_got != c->upload_total) {
+        char msg[160];
+        snprintf(msg, sizeof msg, "SUBMIT_END after %" PRIu64 " of %" PRIu64
+                 " announced bytes", c->upload_got, c->upload_total);
+        upload_reset(c);
+        conn_fatal(c, m->tag, PROTO_E_BAD_REQUEST, msg);
+        return;
+    }
+    int rc = spool_upload_end(c->upload_fd, c->upload_size);
+    c->upload_fd = -1;
+    if (rc < 0) {
+        log_warn("upload to the spool");
+        upload_reset(c);
+        conn_fatal(c, m->tag, PROTO_E_INTERNAL, "the spool cannot take "
+                   "the upload (disk full?)");
+        return;
+    }
+    log_debug("%s: upload of %" PRIu64 " bytes took %" PRId64 " ms", c->peer,
+              c->upload_total, jobs_now_ms() - c->upload_start_ms);
+    jobs_submission *js = c->pending;
+    c->pending = NULL;
+    c->state = C_READY;
+    c->awaiting++;
+    jobs_submit(js);
+}
