@@ -14,6 +14,7 @@
 #include <getopt.h>
 #include <limits.h>
 #include <pthread.h>
+#include <signal.h>
 #include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -133,6 +134,19 @@ static void *map_file(const char *path, size_t max, size_t *size, char *err,
     }
     close(fd);
     return p;
+}
+
+/* A mapped mesh file that someone cuts short while the parser reads it
+ * raises SIGBUS. Say so and stop, rather than crash: nothing was written
+ * yet. The maps live only while rt_scene_load runs. */
+static void on_sigbus(int sig)
+{
+    static const char msg[] = "tesserad render: a mesh file shrank while it "
+                              "was read; nothing written\n";
+    ssize_t w = write(STDERR_FILENO, msg, sizeof msg - 1);
+    (void)w;
+    (void)sig;
+    _exit(EX_NOINPUT);
 }
 
 static int resolve_file(void *ctx, const char *name, const void **data,
@@ -400,11 +414,15 @@ int oneshot_main(int argc, char **argv)
     rt_scene *scene = NULL;
     rt_load_times lt = {0};
     rt_error rerr;
+    struct sigaction bus = {.sa_handler = on_sigbus}, old_bus;
+    sigemptyset(&bus.sa_mask);
+    sigaction(SIGBUS, &bus, &old_bus);
     int lrc = rt_scene_load(json, len, scene_path, resolve_file, &fr, &ov,
                             &scene, &lt, &rerr);
     free(json);
     for (int i = 0; i < fr.nmaps; i++)
         munmap(fr.maps[i], fr.sizes[i]);
+    sigaction(SIGBUS, &old_bus, NULL);
     if (lrc < 0) {
         fprintf(stderr, "tesserad render: %s\n", rerr.msg);
         return EX_DATAERR;
