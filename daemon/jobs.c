@@ -614,47 +614,49 @@ static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
 {
     loff_t ioff = 0, ooff = (loff_t)off;
     uint64_t done = 0;
+    uint8_t *buf = NULL;
+    size_t cap = 256 * 1024;
+    ssize_t k;
+
     while (done < n) {
-        ssize_t k = copy_file_range(in, &ioff, out, &ooff, (size_t)(n - done), 0);
+        if (!buf) {
+            k = copy_file_range(in, &ioff, out, &ooff, (size_t)(n - done), 0);
+            /* not here (another file system, an old kernel, a seccomp
+             * filter that answers EPERM): through a buffer instead */
+            if (k < 0 && done == 0 && (errno == EXDEV || errno == EINVAL ||
+                                       errno == EOPNOTSUPP || errno == ENOSYS ||
+                                       errno == EPERM)) {
+                if (!(buf = malloc(cap))) {
+                    snprintf(err, errlen, "%s: out of memory", name);
+                    return -1;
+                }
+                continue;
+            }
+        } else {
+            k = pread(in, buf, n - done < cap ? (size_t)(n - done) : cap,
+                      (off_t)done);
+            if (k > 0 && pwrite(out, buf, (size_t)k, (off_t)(off + done)) != k) {
+                snprintf(err, errlen, "%s: cannot write the spool: %s", name,
+                         strerror(errno));
+                break;
+            }
+        }
         if (k < 0 && errno == EINTR)
             continue;
-        /* not here (another file system, an old kernel, a seccomp
-         * filter that answers EPERM): the buffered loop below */
-        if (k < 0 && done == 0 && (errno == EXDEV || errno == EINVAL ||
-                                   errno == EOPNOTSUPP || errno == ENOSYS ||
-                                   errno == EPERM))
-            break;
         if (k < 0) {
-            snprintf(err, errlen, "%s: cannot copy the file: %s", name, strerror(errno));
-            return -1;
+            snprintf(err, errlen, "%s: cannot copy the file: %s", name,
+                     strerror(errno));
+            break;
         }
         if (k == 0) {
             snprintf(err, errlen, "%s: the file shrank while it was copied "
                      "(%" PRIu64 " of %" PRIu64 " bytes)", name, done, n);
-            return -1;
+            break;
         }
         done += (uint64_t)k;
     }
-    static _Thread_local uint8_t buf[256 * 1024];
-    while (done < n) {
-        size_t want = n - done < sizeof buf ? (size_t)(n - done) : sizeof buf;
-        ssize_t k = pread(in, buf, want, (off_t)done);
-        if (k < 0 && errno == EINTR)
-            continue;
-        if (k <= 0) {
-            snprintf(err, errlen, k < 0 ? "%s: cannot read the file: %s" :
-                     "%s: the file shrank while it was copied%s", name,
-                     k < 0 ? strerror(errno) : "");
-            return -1;
-        }
-        if (pwrite(out, buf, (size_t)k, (off_t)(off + done)) != k) {
-            snprintf(err, errlen, "%s: cannot write the spool: %s", name,
-                     strerror(errno));
-            return -1;
-        }
-        done += (uint64_t)k;
-    }
-    return 0;
+    free(buf);
+    return done == n ? 0 : -1;
 }
 
 /* A SUBMIT with FILES: the attachments go into the upload file after the
