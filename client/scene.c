@@ -23,6 +23,7 @@
 #include <string.h>
 #include <sys/stat.h>
 #include <sys/statfs.h>
+#include <linux/magic.h>
 #include <unistd.h>
 
 #include "client/client.h"
@@ -639,7 +640,7 @@ int scene_passable(const scene_upload *s)
 {
     for (uint32_t i = 0; i < s->natt; i++) {
         struct statfs fs;
-        if (fstatfs(s->att[i].fd, &fs) < 0 || fs.f_type == PROTO_FUSE_MAGIC)
+        if (fstatfs(s->att[i].fd, &fs) < 0 || fs.f_type == FUSE_SUPER_MAGIC)
             return 0;
     }
     return 1;

@@ -52,9 +52,17 @@ typedef struct conn {
     uint32_t upload_tag;        /* DATA and SUBMIT_END must carry it */
     jobs_submission *pending;
     int awaiting;               /* submissions handed to intake */
-    /* file descriptors received (Unix socket), for a SUBMIT with FILES */
+    /* File descriptors received on the Unix socket (at most one set),
+     * and where in the input they came: just past the last byte of the
+     * recvmsg that carried them, which is inside the frame they belong to
+     * (PROTOCOL.md 5.3). conn_input hands them to that frame as
+     * frame_fds, the frame's handler takes them or they are closed. */
+    uint64_t rx_total;          /* bytes received so far */
     int fds[PROTO_MAX_ATTACHMENTS];
     uint32_t nfds;
+    uint64_t fds_at;
+    int frame_fds[PROTO_MAX_ATTACHMENTS];
+    uint32_t nframe_fds;
     int64_t created_ms, last_rx_ms, stall_ms;
     int64_t upload_start_ms;    /* READY sent */
     struct conn *next;
@@ -88,6 +96,12 @@ void upload_reset(conn *c);
 
 /* Closes n descriptors received for a SUBMIT with FILES. */
 void upload_close_files(const int *fds, uint32_t n);
+
+/* Whether fd's file lives on FUSE, asked without calling into its file
+ * system (whose server is some user's process): from the mount id in
+ * /proc/self/fdinfo and the type in /proc/self/mountinfo. -1 when it
+ * cannot be told. */
+int upload_on_fuse(int fd);
 
 /* --- stream.c --- */
 

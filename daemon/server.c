@@ -27,6 +27,7 @@
 #include <string.h>
 #include <sys/epoll.h>
 #include <sys/eventfd.h>
+#include <sys/resource.h>
 #include <sys/signalfd.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
@@ -411,6 +412,20 @@ static void conn_input(conn *c)
             }
             break;
         }
+        /* descriptors that came with this frame's bytes are this frame's */
+        uint64_t start = c->rx_total - c->rlen + pos;
+        if (c->nfds && c->fds_at > start && c->fds_at <= start + need) {
+            memcpy(c->frame_fds, c->fds, c->nfds * sizeof *c->fds);
+            c->nframe_fds = c->nfds;
+            c->nfds = 0;
+            if (h.type != PROTO_SUBMIT) {
+                upload_close_files(c->frame_fds, c->nframe_fds);
+                c->nframe_fds = 0;
+                conn_fatal(c, h.tag, PROTO_E_BAD_REQUEST, "file descriptors "
+                           "may come only with a SUBMIT that has FILES");
+                break;
+            }
+        }
         proto_msg m;
         if (proto_decode(&h, c->rbuf + pos + PROTO_HEADER_SIZE, &m, &err) < 0) {
             /* before HELLO_OK and inside an upload every error ends the
@@ -424,6 +439,9 @@ static void conn_input(conn *c)
             c->last_rx_ms = jobs_now_ms();
             on_frame(c, &m);
         }
+        /* what the frame's handler did not take */
+        upload_close_files(c->frame_fds, c->nframe_fds);
+        c->nframe_fds = 0;
         pos += need;
     }
     if (pos) {
@@ -432,11 +450,37 @@ static void conn_input(conn *c)
     }
 }
 
+/* Connections, spool files and passed files all take descriptors, and
+ * the usual soft limit is 1024: raise it toward the hard one (a sandbox
+ * may refuse; tesserad.service sets LimitNOFILE itself). */
+static void raise_fd_limit(void)
+{
+    struct rlimit rl;
+    if (getrlimit(RLIMIT_NOFILE, &rl) < 0)
+        return;
+    rlim_t want = rl.rlim_max < 65536 ? rl.rlim_max : 65536;
+    if (want > rl.rlim_cur) {
+        rl.rlim_cur = want;
+        (void)setrlimit(RLIMIT_NOFILE, &rl);
+    }
+}
+
+/* Passed descriptors that connections hold, not yet claimed. */
+static uint32_t parked_fds(void)
+{
+    uint32_t n = 0;
+    for (const conn *c = S.conns; c; c = c->next)
+        n += c->nfds;
+    return n;
+}
+
 /*
  * recv into c->rbuf; on the Unix socket also the file descriptors that
- * come along (SCM_RIGHTS), queued for the next SUBMIT with FILES. More
- * than a SUBMIT can claim is the peer's fault: they are closed and the
- * connection ends (-2).
+ * come along (SCM_RIGHTS), kept with the offset in the input where they
+ * came for the frame they belong to. More than a SUBMIT can claim, a
+ * second set before the first found its frame, or more than the daemon
+ * keeps for all connections together is the peer's fault: they are
+ * closed and the connection ends (-2).
  */
 static ssize_t conn_recv(conn *c)
 {
@@ -452,7 +496,10 @@ static ssize_t conn_recv(conn *c)
     ssize_t r = recvmsg(c->fd, &mh, MSG_CMSG_CLOEXEC);
     if (r < 0)
         return r;
-    int over = (mh.msg_flags & MSG_CTRUNC) != 0;
+    const char *why = (mh.msg_flags & MSG_CTRUNC) ?
+        "more file descriptors than a SUBMIT has attachments" : NULL;
+    int got[PROTO_MAX_ATTACHMENTS];
+    uint32_t ngot = 0;
     for (struct cmsghdr *cm = CMSG_FIRSTHDR(&mh); cm; cm = CMSG_NXTHDR(&mh, cm)) {
         if (cm->cmsg_level != SOL_SOCKET || cm->cmsg_type != SCM_RIGHTS)
             continue;
@@ -461,20 +508,30 @@ static ssize_t conn_recv(conn *c)
         for (size_t i = 0; i < n; i++) {
             int fd;
             memcpy(&fd, p + i * sizeof fd, sizeof fd);
-            if (c->nfds < PROTO_MAX_ATTACHMENTS)
-                c->fds[c->nfds++] = fd;
-            else {
+            if (ngot < PROTO_MAX_ATTACHMENTS) {
+                got[ngot++] = fd;
+            } else {
                 close(fd);
-                over = 1;
+                why = "more file descriptors than a SUBMIT has attachments";
             }
         }
     }
-    if (over) {
-        upload_close_files(c->fds, c->nfds);
-        c->nfds = 0;
-        conn_fatal(c, 0, PROTO_E_BAD_REQUEST, "more file descriptors than a "
-                   "SUBMIT has attachments");
+    if (ngot && !why && c->nfds)
+        why = "file descriptors for a second frame before the first came whole";
+    uint16_t code = PROTO_E_BAD_REQUEST;
+    if (ngot && !why && parked_fds() + ngot > PROTO_MAX_PARKED_FDS) {
+        why = "the server holds too many passed files now; try again later";
+        code = PROTO_E_BUSY;
+    }
+    if (why) {
+        upload_close_files(got, ngot);
+        conn_fatal(c, 0, code, why);
         return -2;
+    }
+    if (ngot) {
+        memcpy(c->fds, got, ngot * sizeof *got);
+        c->nfds = ngot;
+        c->fds_at = c->rx_total + (uint64_t)r;
     }
     return r;
 }
@@ -519,6 +576,7 @@ static void conn_readable(conn *c)
             return;
         }
         c->rlen += (size_t)r;
+        c->rx_total += (uint64_t)r;
         conn_input(c);
     }
     conn_pump(c, jobs_now_ms());
@@ -824,6 +882,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     S.tcp_fd = S.unix_fd = S.wake_fd = S.sig_fd = S.ep = S.modbus_fd = -1;
     notify_init();
 
+    raise_fd_limit();
     if (stream_init() < 0)
         fatalx(EX_OSERR, "out of memory");
     S.sp = spool_open(cfg->spool, err, sizeof err);

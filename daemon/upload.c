@@ -6,6 +6,7 @@
  * checked here and copied by intake (PROTOCOL.md 5.3). Runs on the event
  * loop's thread (server.c).
  */
+#define _GNU_SOURCE     /* O_PATH */
 #include <errno.h>
 #include <fcntl.h>
 #include <inttypes.h>
@@ -13,7 +14,6 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
-#include <sys/statfs.h>
 #include <unistd.h>
 
 #include "daemon/conn.h"
@@ -47,93 +47,116 @@ void upload_close_files(const int *fds, uint32_t n)
         close(fds[i]);
 }
 
-/* A file on FUSE is served by a user's process, whose reads may never
- * return: the one intake thread must not wait on them. */
-static int on_fuse(int fd)
+int upload_on_fuse(int fd)
 {
-    struct statfs fs;
-    return fstatfs(fd, &fs) == 0 && fs.f_type == PROTO_FUSE_MAGIC;
+    char path[64], line[4096];
+    long mnt = -1;
+
+    snprintf(path, sizeof path, "/proc/self/fdinfo/%d", fd);
+    FILE *f = fopen(path, "re");
+    if (!f)
+        return -1;
+    while (fgets(line, sizeof line, f))
+        if (sscanf(line, "mnt_id: %ld", &mnt) == 1)
+            break;
+    fclose(f);
+    if (mnt < 0 || !(f = fopen("/proc/self/mountinfo", "re")))
+        return -1;
+    /* "ID PARENT MAJ:MIN ROOT POINT OPTIONS [TAGS...] - TYPE SOURCE ..." */
+    int fuse = -1;
+    while (fuse < 0 && fgets(line, sizeof line, f)) {
+        char *sep = strstr(line, " - ");
+        if (strtol(line, NULL, 10) == mnt && sep)
+            fuse = !strncmp(sep + 3, "fuse", 4);
+    }
+    fclose(f);
+    return fuse;
 }
 
-/*
- * A SUBMIT with FILES takes every descriptor received before it: one per
- * attachment, in manifest order, each a regular file open for reading and
- * of the declared size (PROTOCOL.md 5.3). Returns their count, or
- * UINT32_MAX after answering an ERROR (the descriptors are closed then).
- */
-static uint32_t take_files(conn *c, const proto_submit *sb, int *files,
-                           uint32_t tag)
+/* What is wrong with passing files[0..n) for sb's attachments, in msg
+ * (empty when nothing is). FUSE is asked first and without a call into the
+ * file system: its server is some user's process, whose answers (to fstat
+ * too) may never come, and this is the event loop. */
+static void check_files(const conn *c, const proto_submit *sb,
+                        const int *files, uint32_t n, char *msg, size_t len)
 {
-    char msg[PROTO_MAX_MESSAGE];
-    uint32_t n = c->nfds;
-
-    memcpy(files, c->fds, n * sizeof *files);
-    c->nfds = 0;
     msg[0] = '\0';
-    if (!c->is_unix || c->version < 2)
-        snprintf(msg, sizeof msg, "SUBMIT: flag FILES needs protocol version 2 "
-                 "on the Unix socket");
-    else if (sb->nattachments == 0)
-        snprintf(msg, sizeof msg, "SUBMIT: flag FILES without attachments");
-    else if (n != sb->nattachments)
-        snprintf(msg, sizeof msg, "SUBMIT: flag FILES with %u attachments, but "
-                 "%u file descriptors came with it", sb->nattachments, n);
-    for (uint32_t i = 0; !msg[0] && i < n; i++) {
-        struct stat st;
-        int fl = fcntl(files[i], F_GETFL);
-        const proto_attachment *a = &sb->attachments[i];
-        if (fstat(files[i], &st) < 0 || !S_ISREG(st.st_mode))
-            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file "
-                     "descriptor is not a regular file", (int)a->name.len,
-                     a->name.ptr);
-        else if (fl < 0 || (fl & O_ACCMODE) == O_WRONLY)
-            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file "
-                     "descriptor is not open for reading", (int)a->name.len,
-                     a->name.ptr);
-        else if (on_fuse(files[i]))
-            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file is "
-                     "on a FUSE file system; send it as DATA", (int)a->name.len,
-                     a->name.ptr);
-        else if ((uint64_t)st.st_size != a->size)
-            snprintf(msg, sizeof msg, "SUBMIT: attachment %.*s: the file has "
-                     "%lld bytes, the manifest says %" PRIu64, (int)a->name.len,
-                     a->name.ptr, (long long)st.st_size, a->size);
+    if (!c->is_unix || c->version < 2) {
+        snprintf(msg, len, "SUBMIT: flag FILES needs protocol version 2 on "
+                 "the Unix socket");
+        return;
     }
-    if (!msg[0])
-        return n;
-    upload_close_files(files, n);
-    conn_send_error(c, tag, 0, PROTO_E_BAD_REQUEST, msg);
-    return UINT32_MAX;
+    if (sb->nattachments == 0) {
+        snprintf(msg, len, "SUBMIT: flag FILES without attachments");
+        return;
+    }
+    if (n != sb->nattachments) {
+        snprintf(msg, len, "SUBMIT: flag FILES with %u attachments, but %u "
+                 "file descriptors came with it", sb->nattachments, n);
+        return;
+    }
+    for (uint32_t i = 0; i < n; i++) {
+        const proto_attachment *a = &sb->attachments[i];
+        const char *why = NULL;
+        struct stat st;
+        int fuse = upload_on_fuse(files[i]);
+        int fl = fcntl(files[i], F_GETFL);
+        if (fuse != 0)
+            why = fuse > 0 ? "the file is on a FUSE file system; send it as DATA"
+                           : "cannot tell the file's file system; send it as DATA";
+        else if (fl < 0 || (fl & O_PATH) || (fl & O_ACCMODE) == O_WRONLY)
+            why = "the file descriptor is not open for reading";
+        else if (fstat(files[i], &st) < 0 || !S_ISREG(st.st_mode))
+            why = "the file descriptor is not a regular file";
+        else if ((uint64_t)st.st_size != a->size) {
+            snprintf(msg, len, "SUBMIT: attachment %.*s: the file has %lld "
+                     "bytes, the manifest says %" PRIu64, (int)a->name.len,
+                     a->name.ptr, (long long)st.st_size, a->size);
+            return;
+        }
+        if (why) {
+            snprintf(msg, len, "SUBMIT: attachment %.*s: %s", (int)a->name.len,
+                     a->name.ptr, why);
+            return;
+        }
+    }
 }
 
 void upload_submit(conn *c, const proto_msg *m, int tile)
 {
     const proto_submit *sb = &m->u.submit;
-    char err[512];
+    char err[PROTO_MAX_MESSAGE];
+    /* the descriptors that came with this frame are its files, or wrong */
+    int files[PROTO_MAX_ATTACHMENTS];
+    uint32_t nfiles = c->nframe_fds;
+    int want = (sb->flags & PROTO_SUBMIT_FILES) != 0;
 
-    if (sb->pixel_type != PROTO_PIXEL_HALF && sb->pixel_type != PROTO_PIXEL_FLOAT) {
-        conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, "SUBMIT: pixel type must be "
-                   "1 (half) or 2 (float)");
+    memcpy(files, c->frame_fds, nfiles * sizeof *files);
+    c->nframe_fds = 0;
+    err[0] = '\0';
+    if (sb->pixel_type != PROTO_PIXEL_HALF && sb->pixel_type != PROTO_PIXEL_FLOAT)
+        snprintf(err, sizeof err, "SUBMIT: pixel type must be 1 (half) or 2 "
+                 "(float)");
+    else if (!want && nfiles)
+        snprintf(err, sizeof err, "SUBMIT: file descriptors came with it, but "
+                 "it does not have the flag FILES");
+    if (err[0]) {
+        upload_close_files(files, nfiles);
+        conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
         return;
     }
     uint64_t total = sb->scene_size;
     for (uint32_t i = 0; i < sb->nattachments; i++)
         total += sb->attachments[i].size;
     if (total > PROTO_MAX_SCENE_BYTES + PROTO_MAX_UPLOAD_BYTES) {
+        upload_close_files(files, nfiles);
         conn_send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
         return;
     }
-    /* the descriptors received so far belong to this SUBMIT, or to none */
-    int files[PROTO_MAX_ATTACHMENTS];
-    uint32_t nfiles = 0;
-    if (sb->flags & PROTO_SUBMIT_FILES) {
-        nfiles = take_files(c, sb, files, m->tag);
-        if (nfiles == UINT32_MAX)
-            return;
-    }
     uint64_t same = jobs_find_token(c->owner, sb->client_token);
     if (same) {
-        /* the job exists already: no upload; stream it if asked */
+        /* the job exists already: no upload, whatever the files are now;
+         * stream it if asked */
         proto_msg r = {.type = PROTO_ACCEPTED, .tag = m->tag};
         jobs_snapshot snap;
         r.u.accepted.job_id = same;
@@ -150,6 +173,13 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
     if (jobs_may_queue(c->owner, &qerr) < 0) {
         upload_close_files(files, nfiles);
         conn_send_err(c, m->tag, 0, &qerr);
+        return;
+    }
+    if (want)
+        check_files(c, sb, files, nfiles, err, sizeof err);
+    if (err[0]) {
+        upload_close_files(files, nfiles);
+        conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
         return;
     }
     jobs_submission *js = calloc(1, sizeof *js);

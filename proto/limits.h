@@ -110,6 +110,12 @@
  * four maximal tiles at most. */
 #define PROTO_MAX_OUTPUT_BYTES  (64u * 1024u * 1024u)
 
+/* Passed files (SUBMIT with FILES) that connections hold at once, not yet
+ * claimed by their frame: one connection can hold 64 only while its SUBMIT
+ * arrives, and all of them together stay far below the descriptor limit
+ * the daemon raises itself to. */
+#define PROTO_MAX_PARKED_FDS    1024
+
 /* Jobs streamed at once on one connection (SUBMIT with streaming, ATTACH):
  * a client watches a few jobs, not the whole queue. */
 #define PROTO_MAX_STREAMS       8

@@ -122,8 +122,6 @@ _Static_assert(PROTO_DEFAULT_COMPRESSION == PROTO_COMPRESS_RLE,
 /* SUBMIT.flags, version 2, Unix socket: the attachments come as open file
  * descriptors with the SUBMIT frame, not as DATA (PROTOCOL.md 5.3). */
 #define PROTO_SUBMIT_FILES      0x4u
-/* statfs f_type of FUSE: files there are sent as DATA, never passed */
-#define PROTO_FUSE_MAGIC        0x65735546
 
 /* ACCEPTED.flags: the client token matched a job that already exists. */
 #define PROTO_ACCEPTED_EXISTING 0x1u

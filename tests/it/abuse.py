@@ -663,6 +663,35 @@ def files_attachment_by_descriptor(ctx):
 
 
 @files_case
+def files_after_a_pipelined_ping(ctx):
+    """A PING and a SUBMIT with FILES in one send, the descriptors with
+    both: they go to the SUBMIT, whose bytes they came with."""
+    d = tempfile.mkdtemp(prefix='abuse-files.')
+    path = os.path.join(d, 'tri.tmsh')
+    with open(path, 'wb') as f:
+        f.write(TRI_MESH)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        c = v2_conn()
+        msg = frame(PING, 36, b'\0' * 8) + frame(
+            SUBMIT, 37, submit_msg(MESH_SCENE, flags=4,
+                                   atts=[('tri.tmsh', len(TRI_MESH))]))
+        socket.send_fds(c.sock, [msg], [fd])
+        mtype, rtag, p = recv(c, 'PING before SUBMIT with FILES')
+        need(mtype == PONG and rtag == 36, 'expected PONG first, got %s'
+             % pc.TYPE_NAMES[mtype])
+        mtype, rtag, p = recv(c, 'SUBMIT with FILES after a PING')
+        need(mtype == READY and rtag == 37, 'expected READY, got %s%s'
+             % (pc.TYPE_NAMES[mtype], ': %s' % pc.decode_error(p)
+                if mtype == ERROR else ''))
+        c.close()
+    finally:
+        os.close(fd)
+        os.unlink(path)
+        os.rmdir(d)
+
+
+@files_case
 def files_refused(ctx):
     """Descriptors that cannot be the attachments: BAD_REQUEST naming the
     attachment, before any upload, not fatal."""
@@ -709,6 +738,18 @@ def files_refused(ctx):
         expect_error(c, 'BAD_REQUEST', 0, 'FILES over TCP', tag=32,
                      msg_re='Unix socket')
         c.close()
+        # descriptors belong to the frame they came with: with a SUBMIT
+        # without FILES they are refused, with any other frame fatal
+        c = v2_conn()
+        submit_files(c, 34, [rd], att, flags=0)
+        expect_error(c, 'BAD_REQUEST', 0, 'descriptors with a SUBMIT without '
+                     'FILES', tag=34, msg_re='does not have the flag FILES')
+        expect_usable(c, 'after descriptors with a SUBMIT without FILES')
+        c.close()
+        c = v2_conn()
+        socket.send_fds(c.sock, [frame(PING, 35, b'\0' * 8)], [rd])
+        expect_error(c, 'BAD_REQUEST', 1, 'descriptors with a PING',
+                     msg_re='only with a SUBMIT', codes=None)
         # more descriptors than any SUBMIT can claim end the connection
         c = v2_conn()
         socket.send_fds(c.sock, [frame(PING, 33, b'\0' * 8)], [rd] * 65)
