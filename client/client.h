@@ -192,8 +192,9 @@ int net_send(net_conn *c, const proto_msg *m, client_err *e);
 /* Whether c can pass open files (the Unix socket, protocol version 2). */
 int net_can_pass_files(const net_conn *c);
 
-/* Like net_send, with the descriptors fds[n] passed along (SCM_RIGHTS):
- * a SUBMIT with FILES (PROTOCOL.md 5.3). */
+/* Like net_send, with the descriptors fds[n] passed along (SCM_RIGHTS)
+ * with the frame's first byte: a SUBMIT with FILES (PROTOCOL.md 5.3).
+ * c->out must hold nothing else (every send flushes it). */
 int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
                    client_err *e);
 

@@ -4,9 +4,10 @@
  *
  * The submission is SUBMIT, READY, DATA..., SUBMIT_END, ACCEPTED
  * (PROTOCOL.md 5.3) with a random client token, so that when the
- * connection breaks before ACCEPTED the very same SUBMIT can be sent again
- * on a new connection: the server answers ACCEPTED/EXISTING for a job it
- * already holds, or READY when the upload never completed. SUBMIT asks
+ * connection breaks before ACCEPTED the same SUBMIT can be sent again on
+ * a new connection (with FILES, and the files passed again, where that
+ * connection can pass them): the server answers ACCEPTED/EXISTING for a
+ * job it already holds, or READY when the upload never completed. SUBMIT asks
  * for TILES|PROGRESS, so the stream starts right after ACCEPTED on the
  * SUBMIT's tag; stream.c follows it (and resumes it with ATTACH). The
  * scene's files belong to scene.c, the EXR to output.c.
@@ -20,7 +21,7 @@
 
 typedef struct submission {
     const scene_upload *scene;
-    proto_msg msg;                  /* the SUBMIT, identical on every try */
+    proto_msg msg;                  /* the SUBMIT; only FILES varies by try */
     int sent_end;                   /* SUBMIT_END went out at least once */
     uint8_t *chunk;                 /* one DATA frame's bytes */
     proto_accepted accepted;

@@ -395,8 +395,6 @@ const char *net_where(const net_conn *c)
 
 /* --- frames -------------------------------------------------------------- */
 
-static int flush_out(net_conn *c, client_err *e);
-
 /* Waits until c's socket takes more bytes. 0, or -1 with e set (lost = 1
  * when the server stopped reading for SEND_STALL_MS). */
 static int wait_writable(net_conn *c, client_err *e)
@@ -412,64 +410,32 @@ int net_can_pass_files(const net_conn *c)
     return c->is_unix && c->version >= 2;
 }
 
-/* Sends the start of c->out with the descriptors fds[n] along (SCM_RIGHTS).
- * 0 once they went, 1 when the socket is full, -1 with errno. */
-static int send_fds(net_conn *c, const int *fds, uint32_t n)
+/* send() of what c->out holds, with the descriptors fds[n] along
+ * (SCM_RIGHTS) when n > 0: they travel with the first byte sent. */
+static ssize_t send_some(net_conn *c, const int *fds, uint32_t n)
 {
     union {
         char buf[CMSG_SPACE(sizeof(int) * PROTO_MAX_ATTACHMENTS)];
         struct cmsghdr align;
     } u;
     struct iovec iov = {(void *)proto_buf_pending(&c->out), proto_buf_size(&c->out)};
-    struct msghdr mh = {.msg_iov = &iov, .msg_iovlen = 1, .msg_control = u.buf,
-                        .msg_controllen = CMSG_SPACE(sizeof(int) * n)};
-    struct cmsghdr *cm = CMSG_FIRSTHDR(&mh);
-    cm->cmsg_level = SOL_SOCKET;
-    cm->cmsg_type = SCM_RIGHTS;
-    cm->cmsg_len = CMSG_LEN(sizeof(int) * n);
-    memcpy(CMSG_DATA(cm), fds, sizeof(int) * n);
-    ssize_t w = sendmsg(c->fd, &mh, MSG_NOSIGNAL | MSG_DONTWAIT);
-    if (w > 0) {
-        proto_buf_consume(&c->out, (size_t)w);
-        return 0;
+    struct msghdr mh = {.msg_iov = &iov, .msg_iovlen = 1};
+    if (n > 0) {
+        mh.msg_control = u.buf;
+        mh.msg_controllen = CMSG_SPACE(sizeof(int) * n);
+        struct cmsghdr *cm = CMSG_FIRSTHDR(&mh);
+        cm->cmsg_level = SOL_SOCKET;
+        cm->cmsg_type = SCM_RIGHTS;
+        cm->cmsg_len = CMSG_LEN(sizeof(int) * n);
+        memcpy(CMSG_DATA(cm), fds, sizeof(int) * n);
     }
-    if (w < 0 && (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR))
-        return 1;
-    return -1;
+    return sendmsg(c->fd, &mh, MSG_NOSIGNAL | MSG_DONTWAIT);
 }
 
-int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
-                   client_err *e)
-{
-    proto_err perr;
-
-    if (n == 0 || n > PROTO_MAX_ATTACHMENTS || !net_can_pass_files(c)) {
-        client_err_set(e, EX_SOFTWARE, "cannot pass %u files on %s", n, c->where);
-        return -1;
-    }
-    if (proto_encode(&c->out, m, &perr) < 0) {
-        client_err_set(e, EX_SOFTWARE, "cannot send %s: %s",
-                       proto_type_name(m->type), perr.msg);
-        return -1;
-    }
-    for (;;) {
-        int r = send_fds(c, fds, n);
-        if (r == 0)
-            break;
-        if (r < 0) {
-            set_lost(e, c, strerror(errno));
-            proto_buf_consume(&c->out, proto_buf_size(&c->out));
-            return -1;
-        }
-        if (client_interrupted())
-            return client_err_interrupted(e);
-        if (wait_writable(c, e) < 0)
-            return -1;
-    }
-    return flush_out(c, e);     /* the rest of the frame, if any */
-}
-
-int net_send(net_conn *c, const proto_msg *m, client_err *e)
+/* Encodes m and writes all of c->out, fds[n] with its first byte. 0, or
+ * -1 with e set (lost = 1: the link broke). */
+static int send_frame(net_conn *c, const proto_msg *m, const int *fds,
+                      uint32_t nfds, client_err *e)
 {
     proto_err perr;
 
@@ -480,17 +446,11 @@ int net_send(net_conn *c, const proto_msg *m, client_err *e)
                        "cannot send %s: %s", proto_type_name(m->type), perr.msg);
         return -1;
     }
-    return flush_out(c, e);
-}
-
-/* Writes all of c->out. 0, or -1 with e set (lost = 1: the link broke). */
-static int flush_out(net_conn *c, client_err *e)
-{
     while (proto_buf_size(&c->out) > 0) {
-        ssize_t n = send(c->fd, proto_buf_pending(&c->out),
-                         proto_buf_size(&c->out), MSG_NOSIGNAL | MSG_DONTWAIT);
+        ssize_t n = send_some(c, fds, nfds);
         if (n > 0) {
             proto_buf_consume(&c->out, (size_t)n);
+            nfds = 0;           /* they went with those bytes */
             continue;
         }
         if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
@@ -510,6 +470,21 @@ static int flush_out(net_conn *c, client_err *e)
         return -1;
     }
     return 0;
+}
+
+int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
+                   client_err *e)
+{
+    if (n == 0 || n > PROTO_MAX_ATTACHMENTS || !net_can_pass_files(c)) {
+        client_err_set(e, EX_SOFTWARE, "cannot pass %u files on %s", n, c->where);
+        return -1;
+    }
+    return send_frame(c, m, fds, n, e);
+}
+
+int net_send(net_conn *c, const proto_msg *m, client_err *e)
+{
+    return send_frame(c, m, NULL, 0, e);
 }
 
 int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
