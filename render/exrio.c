@@ -304,8 +304,7 @@ exrio_encoder *exrio_encoder_new(const exrio_info *info, char *err, size_t errle
     if (declare_header(enc->ctx, info, "encoder", err, errlen) < 0)
         goto fail;
     if (info->compression == EXRIO_COMP_RLE) {
-        size_t raw = (size_t)info->tile_w * (size_t)info->tile_h * 4 *
-                     (info->pixel_type == EXRIO_HALF ? 2 : 4);
+        size_t raw = exrio_tile_raw_bytes(info, 0, 0);   /* the largest */
         enc->rle_scratch = malloc(exr_rle_scratch(raw));
         enc->rle_out = malloc(exr_rle_bound(raw));
         if (!enc->rle_scratch || !enc->rle_out) {
@@ -335,7 +334,8 @@ static uint16_t half_of(float f)
     memcpy(&x, &f, sizeof x);
     uint32_t sign = (x >> 16) & 0x8000u, a = x & 0x7fffffffu;
     if (a >= 0x7f800000u)                       /* inf, NaN (kept quiet) */
-        return (uint16_t)(sign | 0x7c00u | (a > 0x7f800000u ? 0x200u | (a >> 13) : 0));
+        return (uint16_t)(sign | 0x7c00u |
+                          (a > 0x7f800000u ? 0x200u | ((a >> 13) & 0x3ffu) : 0));
     if (a >= 0x477ff000u)                       /* rounds past 65504: inf */
         return (uint16_t)(sign | 0x7c00u);
     if (a < 0x38800000u) {                      /* half subnormal or zero */
@@ -393,20 +393,20 @@ static exr_result_t pack_half_rgba(exr_encode_pipeline_t *pipe)
 {
     uint16_t row[4 * RT_MAX_TILE];
     int w = pipe->chunk.width;
-    const uint8_t *base = pipe->channels[0].encode_from_ptr;
     uint16_t *dst = (uint16_t *)pipe->packed_buffer;
+    size_t off[4];                      /* file channel -> RGBA index */
 
     if (w > RT_MAX_TILE || pipe->channel_count != 4 || !dst)
         return EXR_ERR_INVALID_ARGUMENT;
-    for (int c = 1; c < 4; c++)
-        if (pipe->channels[c].encode_from_ptr < base)
-            base = pipe->channels[c].encode_from_ptr;
-    size_t off[4];                      /* file channel -> RGBA index */
     for (int c = 0; c < 4; c++) {
-        off[c] = (size_t)(pipe->channels[c].encode_from_ptr - base) / sizeof(float);
-        if (off[c] > 3)
+        int o = channel_offset(pipe->channels[c].channel_name);
+        if (o < 0)
             return EXR_ERR_INVALID_ARGUMENT;
+        off[c] = (size_t)o;
     }
+    /* bind_encode_channels pointed each channel at its float in pixel 0 */
+    const uint8_t *base = pipe->channels[0].encode_from_ptr -
+                          off[0] * sizeof(float);
     for (int y = 0; y < pipe->chunk.height; y++) {
         const float *src = (const float *)(base + (size_t)y *
                                            (size_t)pipe->channels[0].user_line_stride);
