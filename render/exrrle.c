@@ -49,9 +49,9 @@ size_t exr_rle_scratch(size_t n)
 /* eq bit p: d[p] == d[p+1] (p + 1 < n); run bit p: d[p..p+2] equal. */
 static void masks(const uint8_t *d, size_t n, uint64_t *eq, uint64_t *run)
 {
-    size_t nw = words_of(n), full = n >= 65 ? (n - 65) / 64 + 1 : 0;
-    size_t w = 0;
+    size_t nw = words_of(n), w = 0;
 #if defined(__SSE2__)
+    size_t full = n >= 65 ? (n - 65) / 64 + 1 : 0;
     for (; w < full; w++) {
         const uint8_t *p = d + 64 * w;
         uint64_t m = 0;
@@ -91,14 +91,17 @@ static size_t next_set(const uint64_t *m, size_t i, size_t n)
     return p < n ? p : n;
 }
 
-/* First p >= i with bit p clear in m (m ends in clear bits). */
-static size_t next_clear(const uint64_t *m, size_t i)
+/* First p >= i with bit p clear in m (m ends in clear bits), or a
+ * position >= lim when there is none before it: a run block stops at
+ * MAX_RUN, so a long constant stretch is not scanned to its end for
+ * every block of it. */
+static size_t next_clear(const uint64_t *m, size_t i, size_t lim)
 {
     size_t w = i / 64;
     uint64_t b = ~m[w] & (~0ull << (i % 64));
-    while (!b)
+    while (!b && 64 * (w + 1) < lim)
         b = ~m[++w];
-    return 64 * w + (size_t)__builtin_ctzll(b);
+    return b ? 64 * w + (size_t)__builtin_ctzll(b) : 64 * (w + 1);
 }
 
 size_t exr_rle_compress(const uint8_t *restrict in, size_t n,
@@ -132,14 +135,13 @@ size_t exr_rle_compress(const uint8_t *restrict in, size_t n,
             size_t l = j - i < MAX_LIT ? j - i : MAX_LIT;
             out[o] = (uint8_t)(int8_t)(-(int)l);
             /* sixteen at a time: both buffers have EXR_RLE_SLACK to spare */
-            memcpy(out + o + 1, d + i, 16);
-            for (size_t k = 16; k < l; k += 16)
+            for (size_t k = 0; k < l; k += 16)
                 memcpy(out + o + 1 + k, d + i + k, 16);
             o += l + 1;
             i += l;
         }
         if (j < n) {
-            size_t r = next_clear(eq, j) - j + 1;
+            size_t r = next_clear(eq, j, j + MAX_RUN) - j + 1;
             if (r > MAX_RUN)
                 r = MAX_RUN;
             out[o++] = (uint8_t)(r - 1);
