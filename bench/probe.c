@@ -6,14 +6,15 @@
  *                 [--reps R] [--tile T]
  *
  * Reads the scene tools/mkmesh writes (a ground plane, one binary mesh with
- * a translate, one sphere; anything else is refused), builds the same Embree
- * scene Tessera builds (one geometry per object, robust flag, medium build
- * quality), and traces one camera ray through every pixel centre with the
+ * a translate, one sphere; anything else is refused), builds the Embree
+ * scene Tessera builds (one geometry per object, robust flag; medium build
+ * quality here, where Tessera picks low for a 1-spp frame of a big mesh,
+ * and a low-quality run is among the modes below), and traces one camera ray through every pixel centre with the
  * scene's camera (Tessera's spp 1), doing nothing with the hits but counting
  * them. Tiles of T x T pixels go to the threads through an atomic counter,
  * as in Tessera. The same frame is traced
  *
- *   single    rtcIntersect1, one ray at a time (what Tessera does);
+ *   single    rtcIntersect1, one ray at a time (what the target names);
  *   packet8   rtcIntersect8 on 4 x 2 pixel blocks;
  *   packet16  rtcIntersect16 on 4 x 4 pixel blocks;
  *   stream    rtcIntersect1M on one tile row at a time, coherent context;
@@ -215,8 +216,10 @@ static RTCGeometry make_plane(RTCDevice dev, json_t *o, uint64_t *ntris)
     return g;
 }
 
-/* The scene's one sphere, as Tessera builds it; it outlives the scenes. */
+/* The scene's one sphere, as Tessera builds it; it outlives the scenes,
+ * and every build of the scene sets it again. */
 static rt_object the_sphere;
+static int have_sphere;
 
 static RTCGeometry make_sphere(RTCDevice dev, json_t *o)
 {
@@ -225,6 +228,8 @@ static RTCGeometry make_sphere(RTCDevice dev, json_t *o)
         vec(o, "center", c);
     if (json_object_get(o, "transform"))
         die("%s", "a sphere with a transform is not supported");
+    if (have_sphere++)
+        die("%s", "more than one sphere is not supported");
     the_sphere.kind = RT_OBJ_SPHERE;
     the_sphere.center = v3((float)c[0], (float)c[1], (float)c[2]);
     the_sphere.radius = (float)num(o, "radius", 1);
@@ -248,6 +253,7 @@ static RTCScene build_scene(RTCDevice dev, json_t *doc, const char *dir,
         rtcSetSceneFlags(scn, RTC_SCENE_FLAG_ROBUST);
     rtcSetSceneBuildQuality(scn, quality);
     *ntris = 0;
+    have_sphere = 0;            /* each build reads the scene afresh */
     double t0 = now();
     json_array_foreach(objs, i, o) {
         const char *type = json_string_value(json_object_get(o, "type"));

@@ -10,6 +10,7 @@
  * pattern are camera.c's. docs/RENDERING.md states the model and where it
  * differs from the seed.
  */
+#include <assert.h>
 #include <math.h>
 #include <string.h>
 #include <xmmintrin.h>
@@ -376,6 +377,7 @@ void rt_trace(const rt_scene *s, const float org[3], const float dir[3],
     group g;
     vec3 c;
 
+    assert(s->scn);
     g.n = 1;
     g.o[0] = v3(org[0], org[1], org[2]);
     g.d[0] = v3(dir[0], dir[1], dir[2]);
@@ -440,6 +442,7 @@ int rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
 {
     int rc = 0;
     rt_stats st = {0};
+    assert(s->scn);     /* a scene rt_scene_check made has no BVH to trace */
     float inv = 1.0f / (float)s->d.spp;
     vec3 sum[BLOCK * BLOCK];
 
