@@ -16,6 +16,7 @@ keep the handshake cases quick. Loopback addresses only. Prints
 """
 
 import argparse
+import contextlib
 import os
 import re
 import socket
@@ -612,6 +613,22 @@ def submit_files(c, tag, fds, atts, scene=MESH_SCENE, flags=4, **kw):
         c.send_raw(msg)
 
 
+@contextlib.contextmanager
+def tri_mesh_file():
+    """A temporary TRI_MESH file, open for reading: (path, fd)."""
+    d = tempfile.mkdtemp(prefix='abuse-files.')
+    path = os.path.join(d, 'tri.tmsh')
+    with open(path, 'wb') as f:
+        f.write(TRI_MESH)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        yield path, fd
+    finally:
+        os.close(fd)
+        os.unlink(path)
+        os.rmdir(d)
+
+
 def files_case(fn):
     """Skipped without a Unix socket (or a Python without send_fds)."""
     def run(ctx):
@@ -625,12 +642,7 @@ def files_case(fn):
 def files_attachment_by_descriptor(ctx):
     """Only the scene is uploaded; the mesh comes from the open file, which
     the client may change once ACCEPTED came: the job keeps its copy."""
-    d = tempfile.mkdtemp(prefix='abuse-files.')
-    path = os.path.join(d, 'tri.tmsh')
-    with open(path, 'wb') as f:
-        f.write(TRI_MESH)
-    fd = os.open(path, os.O_RDONLY)
-    try:
+    with tri_mesh_file() as (path, fd):
         c = v2_conn()
         submit_files(c, 20, [fd], [('tri.tmsh', len(TRI_MESH))])
         mtype, rtag, p = recv(c, 'SUBMIT with FILES')
@@ -646,8 +658,6 @@ def files_attachment_by_descriptor(ctx):
              % (pc.TYPE_NAMES[mtype], ': %s' % pc.decode_error(p)
                 if mtype == ERROR else ''))
         job = pc.decode_accepted(p)[0]
-        os.close(fd)
-        fd = -1
         with open(path, 'wb') as f:         # too late to matter
             f.write(b'garbage')
         rec = wait_done(job, 30)
@@ -655,23 +665,13 @@ def files_attachment_by_descriptor(ctx):
              % (job, rec['state'], rec.get('message')))
         expect_usable(c, 'after a SUBMIT with FILES')
         c.close()
-    finally:
-        if fd >= 0:
-            os.close(fd)
-        os.unlink(path)
-        os.rmdir(d)
 
 
 @files_case
 def files_after_a_pipelined_ping(ctx):
     """A PING and a SUBMIT with FILES in one send, the descriptors with
     both: they go to the SUBMIT, whose bytes they came with."""
-    d = tempfile.mkdtemp(prefix='abuse-files.')
-    path = os.path.join(d, 'tri.tmsh')
-    with open(path, 'wb') as f:
-        f.write(TRI_MESH)
-    fd = os.open(path, os.O_RDONLY)
-    try:
+    with tri_mesh_file() as (path, fd):
         c = v2_conn()
         msg = frame(PING, 36, b'\0' * 8) + frame(
             SUBMIT, 37, submit_msg(MESH_SCENE, flags=4,
@@ -685,10 +685,6 @@ def files_after_a_pipelined_ping(ctx):
              % (pc.TYPE_NAMES[mtype], ': %s' % pc.decode_error(p)
                 if mtype == ERROR else ''))
         c.close()
-    finally:
-        os.close(fd)
-        os.unlink(path)
-        os.rmdir(d)
 
 
 @files_case
