@@ -87,6 +87,35 @@ typedef struct group {
 static void group_trace(const rt_scene *s, const group *g, int depth,
                         vec3 *out, rt_stats *st);
 
+/*
+ * Where the ray (o, d) meets the triangle (a, b, c) that Embree says it
+ * hits: barycentrics u (of b) and v (of c), and the unit geometric normal
+ * (b - a) x (c - a), Embree's own orientation. Embree reports these too,
+ * but its kernels round differently on each ISA (FMA or not, 4, 8 or 16
+ * lanes), and the last bit of u or v moves the shading point: worked out
+ * here by one scalar routine (Moeller-Trumbore), a hit shades the same on
+ * every CPU. A ray in the triangle's plane, where the determinant
+ * vanishes, takes the centroid.
+ */
+static void tri_hit(const float *a, const float *b, const float *c, vec3 o,
+                    vec3 d, float *u, float *v, vec3 *ng)
+{
+    vec3 va = v3(a[0], a[1], a[2]);
+    vec3 e1 = v3_sub(v3(b[0], b[1], b[2]), va);
+    vec3 e2 = v3_sub(v3(c[0], c[1], c[2]), va);
+    vec3 s = v3_sub(o, va);
+    vec3 p = v3_cross(d, e2), q = v3_cross(s, e1);
+    float det = v3_dot(e1, p);
+    float inv = 1.0f / det;
+    float bu = v3_dot(s, p) * inv, bv = v3_dot(d, q) * inv;
+
+    if (!(fabsf(det) > 0.0f) || !isfinite(bu) || !isfinite(bv))
+        bu = bv = 1.0f / 3.0f;
+    *u = bu;
+    *v = bv;
+    *ng = v3_norm(v3_cross(e1, e2));
+}
+
 /* Fills h from lane k of an Embree packet hit of the ray (o, d). */
 static void hit_resolve(const rt_scene *s, const struct RTCRayHit16 *rh, int k,
                         vec3 o, vec3 d, hit *h)
@@ -104,16 +133,17 @@ static void hit_resolve(const rt_scene *s, const struct RTCRayHit16 *rh, int k,
     } else {
         const rt_mesh *m = &obj->mesh;
         const uint32_t *tri = m->idx + 3 * (size_t)rh->hit.primID[k];
-        float u = rh->hit.u[k], v = rh->hit.v[k], w = 1.0f - u - v;
         const float *a = m->pos + 3 * (size_t)tri[0];
         const float *b = m->pos + 3 * (size_t)tri[1];
         const float *c = m->pos + 3 * (size_t)tri[2];
+        float u, v, w;
+        tri_hit(a, b, c, o, d, &u, &v, &ng);
+        w = 1.0f - u - v;
         /* barycentric point: its error scales with the vertices, not with
          * the distance the ray travelled */
         h->p = v3(w * a[0] + u * b[0] + v * c[0],
                   w * a[1] + u * b[1] + v * c[1],
                   w * a[2] + u * b[2] + v * c[2]);
-        ng = v3_norm(v3(rh->hit.Ng_x[k], rh->hit.Ng_y[k], rh->hit.Ng_z[k]));
         if (m->normals) {
             const float *na = m->normals + 3 * (size_t)tri[0];
             const float *nb = m->normals + 3 * (size_t)tri[1];
@@ -153,6 +183,25 @@ static void lane_set(struct RTCRay16 *r, int k, vec3 o, vec3 d, float tfar)
 }
 
 /*
+ * Fills lanes m..PK-1 of a packet with rays that are off in every way
+ * Embree may look at them, and returns the valid mask of lanes 0..m-1.
+ * Only AVX-512 has native 16-wide kernels; on every narrower ISA
+ * rtcIntersect16 and rtcOccluded16 hand the packet to Embree's ray-stream
+ * code, which ignores the valid mask and takes a lane as live when its
+ * tnear <= tfar (then asserts that a live lane is finite, with tnear >= 0).
+ * So an idle lane must be a whole, finite ray with tnear > tfar; stale or
+ * uninitialised lanes made every ISA but AVX-512 abort.
+ */
+static void lanes_idle(struct RTCRay16 *r, int m, int *valid)
+{
+    for (int k = 0; k < PK; k++) {
+        valid[k] = k < m ? -1 : 0;
+        if (k >= m)
+            lane_set(r, k, v3(0, 0, 0), v3(0, 0, 1), -INFINITY);
+    }
+}
+
+/*
  * First hits of the rays of g: h[k], with hitmask[k] set where ray k hit
  * something. The rays of a group share a direction or a point more often
  * than not (a pixel block, the reflections off one surface, the rays
@@ -170,11 +219,10 @@ static int group_intersect(const rt_scene *s, const group *g, hit *h,
     ctx.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
     for (int c = 0; c < g->n; c += PK) {
         int m = g->n - c < PK ? g->n - c : PK;
-        for (int k = 0; k < PK; k++) {
-            valid[k] = k < m ? -1 : 0;
-            if (k >= m)
-                continue;
+        for (int k = 0; k < m; k++)
             lane_set(&rh.ray, k, g->o[c + k], g->d[c + k], INFINITY);
+        lanes_idle(&rh.ray, m, valid);
+        for (int k = 0; k < PK; k++) {
             rh.hit.geomID[k] = RTC_INVALID_GEOMETRY_ID;
             rh.hit.instID[0][k] = RTC_INVALID_GEOMETRY_ID;
         }
@@ -269,8 +317,7 @@ static void shade_direct(const rt_scene *s, const group *g, const hit *h,
                 }
             }
             if (m == PK || (k == g->n && m > 0)) {
-                for (int j = 0; j < PK; j++)
-                    valid[j] = j < m ? -1 : 0;
+                lanes_idle(&sr, m, valid);
                 st->shadow += (uint64_t)m;
                 rtcOccluded16(valid, s->scn, &ctx, &sr);
                 for (int j = 0; j < m; j++) {
