@@ -17,8 +17,9 @@
 #include "daemon/log.h"
 #include "proto/limits.h"
 #include "render/limits.h"
+#include "render/render.h"
 
-enum key_type { K_INT, K_STR, K_LOGLEVEL };
+enum key_type { K_INT, K_STR, K_LOGLEVEL, K_EMBREE };
 
 typedef struct key {
     const char *name;
@@ -66,6 +67,8 @@ static const key keys[] = {
      "0|1", "allow Modbus writes (pause, resume, drain)"},
     {"modbus_max_connections", K_INT, OFF(modbus_max_connections), 0, 1, 256, "16",
      "N", "Modbus connections at most"},
+    {"embree_config", K_EMBREE, OFF(embree_config), SZ(embree_config), 0, 0, "",
+     "STRING", "Embree device settings, e.g. isa=avx2 (\"\": the CPU's widest)"},
 };
 
 #define NKEYS ((int)(sizeof keys / sizeof keys[0]))
@@ -113,6 +116,17 @@ static int set_value(config *c, const key *k, const char *v, char *err,
         }
         memcpy(p, v, strlen(v) + 1);
         return 0;
+    case K_EMBREE: {
+        rt_error e;
+        if (rt_device_check(v, &e) < 0) {
+            snprintf(err, errlen, "%s: %s", k->name, e.msg);
+            return -1;
+        }
+        if (strlen(v) >= k->size)   /* rt_device_check bounds it too */
+            return -1;
+        memcpy(p, v, strlen(v) + 1);
+        return 0;
+    }
     case K_LOGLEVEL: {
         int lv = log_level_parse(v);
         if (lv < 0) {
@@ -217,7 +231,8 @@ void config_dump(const config *c, FILE *f)
         const char *p = (const char *)c + k->off;
         switch (k->type) {
         case K_INT: fprintf(f, "%s = %d\n", k->name, *(const int *)p); break;
-        case K_STR: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
+        case K_STR:
+        case K_EMBREE: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
         case K_LOGLEVEL: fprintf(f, "%s = %s\n", k->name, levels[*(const int *)p]); break;
         }
     }

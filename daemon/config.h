@@ -9,6 +9,8 @@
 #include <stddef.h>
 #include <stdio.h>
 
+#include "render/limits.h"
+
 typedef struct config {
     char listen[256];           /* HOST:PORT for TCP, "" for none */
     char socket_path[108];      /* Unix socket path, "" for none */
@@ -25,6 +27,7 @@ typedef struct config {
     char modbus[256];           /* Modbus TCP HOST:PORT, "" for off */
     int modbus_writes;          /* 1: coils/registers may be written */
     int modbus_max_connections;
+    char embree_config[RT_MAX_EMBREE_CONFIG + 1];  /* rtcNewDevice's string */
 } config;
 
 /* Fills c with the built-in defaults. */

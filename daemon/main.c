@@ -28,7 +28,7 @@ static void usage(FILE *f)
     fprintf(f,
 "usage: tesserad [--config FILE] [options]     serve render jobs\n"
 "       tesserad render SCENE.json -o OUT.exr   render one frame to a file\n"
-"       tesserad --version | --help\n"
+"       tesserad --version [--embree-config S] | --help\n"
 "\n"
 "Serving options (each is also a config file key, with '_' for '-'):\n"
 "  -c, --config FILE            read settings from FILE (key = value lines)\n"
@@ -130,6 +130,32 @@ static int reload_config(config *out, char *err, size_t errlen)
     return build_config(out, NULL, err, errlen);
 }
 
+/*
+ * tesserad --version [--embree-config S]: the version, and the ISA level
+ * Embree's kernels run at here (with S, at that configuration).
+ */
+static int version(int argc, char **argv)
+{
+    const char *cfg = "";
+    rt_error err;
+
+    if (argc == 3 && !strcmp(argv[1], "--embree-config"))
+        cfg = argv[2];
+    else if (argc == 2 && !strncmp(argv[1], "--embree-config=", 16))
+        cfg = argv[1] + 16;
+    else if (argc != 1) {
+        fprintf(stderr, "tesserad: --version takes only --embree-config S\n");
+        return EX_USAGE;
+    }
+    printf("tesserad: %s\n", rt_version());
+    if (rt_device_init(cfg, &err) < 0) {
+        fprintf(stderr, "tesserad: --embree-config: %s\n", err.msg);
+        return EX_USAGE;
+    }
+    printf("embree isa: %s\n", rt_device_isa());
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     /* Small pages only. Embree takes its BVH memory as transparent huge
@@ -141,10 +167,8 @@ int main(int argc, char **argv)
     (void)prctl(PR_SET_THP_DISABLE, 1, 0, 0, 0);
     if (argc >= 2 && !strcmp(argv[1], "render"))
         return oneshot_main(argc - 1, argv + 1);
-    if (argc >= 2 && (!strcmp(argv[1], "--version") || !strcmp(argv[1], "-V"))) {
-        printf("tesserad: %s\n", rt_version());
-        return 0;
-    }
+    if (argc >= 2 && (!strcmp(argv[1], "--version") || !strcmp(argv[1], "-V")))
+        return version(argc - 1, argv + 1);
     g_argc = argc;
     g_argv = argv;
     if (argc >= 2 && !strcmp(argv[1], "serve")) {   /* optional verb */

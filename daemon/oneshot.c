@@ -295,6 +295,8 @@ static void usage(FILE *f)
 "      --order O          tile order: rows, reverse, shuffle, spiral\n"
 "                         (default: spiral; the image is the same)\n"
 "      --stats-json FILE  write timings and ray counts as JSON\n"
+"      --embree-config S  Embree device settings, e.g. isa=avx2 (default: the\n"
+"                         widest ISA this CPU has)\n"
 "  -q, --quiet            print nothing but errors\n"
 "  -h, --help             this text\n"
 "\n"
@@ -334,11 +336,13 @@ int oneshot_main(int argc, char **argv)
         {"compression", required_argument, NULL, 'C'},
         {"order", required_argument, NULL, 'O'},
         {"stats-json", required_argument, NULL, 'J'},
+        {"embree-config", required_argument, NULL, 'E'},
         {"quiet", no_argument, NULL, 'q'},
         {"help", no_argument, NULL, 'h'},
         {NULL, 0, NULL, 0},
     };
     const char *out = NULL, *preview = NULL, *stats_json = NULL;
+    const char *embree_cfg = "";
     int threads = (int)sysconf(_SC_NPROCESSORS_ONLN), quiet = 0;
     int tile = TESSERA_DEFAULT_TILE, ptype = EXRIO_HALF;
     int comp = TESSERA_DEFAULT_COMPRESSION;
@@ -381,6 +385,7 @@ int oneshot_main(int argc, char **argv)
             }
             break;
         case 'J': stats_json = optarg; break;
+        case 'E': embree_cfg = optarg; break;
         case 'q': quiet = 1; break;
         case 'h': usage(stdout); return 0;
         default: usage(stderr); return EX_USAGE;
@@ -394,6 +399,11 @@ int oneshot_main(int argc, char **argv)
         return EX_USAGE;
     }
     const char *scene_path = argv[optind];
+    rt_error rerr;
+    if (rt_device_init(embree_cfg, &rerr) < 0) {
+        fprintf(stderr, "tesserad render: --embree-config: %s\n", rerr.msg);
+        return EX_USAGE;
+    }
 
     double t_start = now();
     char err[512];
@@ -413,7 +423,6 @@ int oneshot_main(int argc, char **argv)
 
     rt_scene *scene = NULL;
     rt_load_times lt = {0};
-    rt_error rerr;
     struct sigaction bus = {.sa_handler = on_sigbus}, old_bus;
     sigemptyset(&bus.sa_mask);
     sigaction(SIGBUS, &bus, &old_bus);
@@ -506,14 +515,14 @@ int oneshot_main(int argc, char **argv)
                        os.encode_s / (os.render_s + os.encode_s) : 0;
     if (!quiet)
         fprintf(stderr,
-                "%s: %dx%d, %d spp, depth %d, %llu triangles, %d threads\n"
+                "%s: %dx%d, %d spp, depth %d, %llu triangles, %d threads, embree %s\n"
                 "  parse %.3f s, build %.3f s, render %.3f s (encode %.1f%% of "
                 "worker time, %s), total %.3f s\n"
                 "  rays %llu (camera %llu, shadow %llu, reflection %llu, "
                 "refraction %llu), %.2f Mrays/s\n",
                 out, os.info.width, os.info.height, rt_scene_spp(scene),
                 rt_scene_depth(scene), (unsigned long long)rt_scene_triangles(scene),
-                started, lt.parse, lt.build, wall, 100.0 * enc_share,
+                started, rt_device_isa(), lt.parse, lt.build, wall, 100.0 * enc_share,
                 exrio_compression_name(comp), t_end - t_start,
                 (unsigned long long)rays, (unsigned long long)os.stats.camera,
                 (unsigned long long)os.stats.shadow,
@@ -528,14 +537,16 @@ int oneshot_main(int argc, char **argv)
             goto done;
         }
         fprintf(f, "{\"width\": %d, \"height\": %d, \"spp\": %d, \"depth\": %d, "
-                "\"triangles\": %llu, \"threads\": %d, \"parse_s\": %.6f, "
+                "\"triangles\": %llu, \"threads\": %d, \"embree_isa\": \"%s\", "
+                "\"parse_s\": %.6f, "
                 "\"build_s\": %.6f, \"render_s\": %.6f, \"encode_share\": %.6f, "
                 "\"worker_render_s\": %.6f, \"worker_encode_s\": %.6f, "
                 "\"total_s\": %.6f, \"rays\": {\"camera\": %llu, \"shadow\": %llu, "
                 "\"reflection\": %llu, \"refraction\": %llu}}\n",
                 os.info.width, os.info.height, rt_scene_spp(scene),
                 rt_scene_depth(scene), (unsigned long long)rt_scene_triangles(scene),
-                started, lt.parse, lt.build, wall, enc_share, os.render_s,
+                started, rt_device_isa(), lt.parse, lt.build, wall, enc_share,
+                os.render_s,
                 os.encode_s, t_end - t_start,
                 (unsigned long long)os.stats.camera,
                 (unsigned long long)os.stats.shadow,

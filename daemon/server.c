@@ -854,9 +854,10 @@ static void do_reload(void)
     }
     if (strcmp(n.listen, S.cfg.listen) || strcmp(n.socket_path, S.cfg.socket_path) ||
         strcmp(n.spool, S.cfg.spool) || n.threads != S.cfg.threads ||
-        strcmp(n.modbus, S.cfg.modbus))
-        log_warnx("reload: listen, socket, spool, threads and modbus change "
-                  "only at a restart; keeping the running ones");
+        strcmp(n.modbus, S.cfg.modbus) || strcmp(n.embree_config, S.cfg.embree_config))
+        log_warnx("reload: listen, socket, spool, threads, modbus and "
+                  "embree_config change only at a restart; keeping the running ones");
+    snprintf(n.embree_config, sizeof n.embree_config, "%s", S.cfg.embree_config);
     snprintf(n.modbus, sizeof n.modbus, "%s", S.cfg.modbus);
     snprintf(n.listen, sizeof n.listen, "%s", S.cfg.listen);
     snprintf(n.socket_path, sizeof n.socket_path, "%s", S.cfg.socket_path);
@@ -926,6 +927,10 @@ int server_run(const config *cfg, server_reload_fn reload)
     if (S.sig_fd < 0 || S.wake_fd < 0 || S.urgent_fd < 0 || S.ep < 0)
         fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
 
+    rt_error rerr;
+    if (rt_device_init(cfg->embree_config, &rerr) < 0)
+        fatalx(EX_USAGE, "embree_config: %s", rerr.msg);
+
     jobs_config jc = jobs_cfg_of(cfg);
     notify_starting("recovering the spool");
     if (jobs_start(S.sp, &jc, S.wake_fd, S.urgent_fd, err, sizeof err) < 0)
@@ -939,10 +944,10 @@ int server_run(const config *cfg, server_reload_fn reload)
         ep_add(S.sig_fd, &TAG_SIG) < 0)
         fatalx(EX_OSERR, "epoll: %s", strerror(errno));
 
-    log_info("tesserad ready: %s%s%s%s, spool %s, %d workers",
+    log_info("tesserad ready: %s%s%s%s, spool %s, %d workers, embree isa %s",
              bound[0] ? "tcp " : "", bound,
              unix_shown[0] ? (bound[0] ? ", unix " : "unix ") : "",
-             unix_shown, cfg->spool, jc.workers);
+             unix_shown, cfg->spool, jc.workers, rt_device_isa());
     /* the one line scripts and tests wait for: where to connect */
     fprintf(stdout, "tesserad: listening%s%s%s%s\n", bound[0] ? " on " : "", bound,
             unix_shown[0] ? " and " : "", unix_shown);

@@ -66,6 +66,10 @@
 #define RT_MIN_TILE             8
 #define RT_MAX_TILE             1024
 
+/* Embree device configuration (--embree-config): a handful of KEY=VALUE
+ * settings fit in a few dozen bytes. */
+#define RT_MAX_EMBREE_CONFIG    255
+
 /* Attachment name length (binary meshes referenced from the scene). */
 #define RT_MAX_NAME             255
 

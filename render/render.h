@@ -105,6 +105,26 @@ int rt_render_tile(const rt_scene *s, int x0, int y0, int w, int h,
 void rt_trace(const rt_scene *s, const float org[3], const float dir[3],
               int depth, float rgb[3], rt_stats *stats);
 
+/*
+ * Creates the process's Embree device from `config`, the string Embree's
+ * rtcNewDevice takes ("isa=avx2", "isa=sse4.2,threads=2"; NULL or "" for
+ * Embree's defaults). Call it before the first load: a load without it
+ * makes the device with the defaults. Unknown keys and ISA names, and an
+ * ISA this CPU cannot run, are errors (Embree would silently run SSE2 on a
+ * misspelt one). Calling it again with the same config does nothing; with
+ * another one it fails, since the device cannot change under built scenes.
+ * Returns 0, or -1 with err filled.
+ */
+int rt_device_init(const char *config, rt_error *err);
+
+/* Checks a device configuration as rt_device_init would, without making
+ * the device. Returns 0, or -1 with err filled. */
+int rt_device_check(const char *config, rt_error *err);
+
+/* The ISA level the device's kernels run at: "sse2", "sse4.2", "avx",
+ * "avx2" or "avx512"; "none" before the device is made. */
+const char *rt_device_isa(void);
+
 /* The library's version string, e.g. "tessera 0.1.0 (embree 3.13.5)". */
 const char *rt_version(void);
 
