@@ -918,6 +918,8 @@ int server_run(const config *cfg, server_reload_fn reload)
     sigaddset(&mask, SIGTERM);
     sigaddset(&mask, SIGINT);
     sigaddset(&mask, SIGHUP);
+    sigaddset(&mask, SIGUSR1);
+    sigaddset(&mask, SIGUSR2);
     sigprocmask(SIG_BLOCK, &mask, NULL);    /* before any thread starts */
     signal(SIGPIPE, SIG_IGN);
     S.sig_fd = signalfd(-1, &mask, SFD_NONBLOCK | SFD_CLOEXEC);
@@ -985,6 +987,9 @@ int server_run(const config *cfg, server_reload_fn reload)
                 while (read(S.sig_fd, &si, sizeof si) == (ssize_t)sizeof si) {
                     if (si.ssi_signo == SIGHUP) {
                         do_reload();
+                    } else if (si.ssi_signo == SIGUSR1 || si.ssi_signo == SIGUSR2) {
+                        /* the queue's hold, as Modbus's pause coil sets it */
+                        jobs_set_paused(si.ssi_signo == SIGUSR1);
                     } else {
                         log_info("signal %u: shutting down", si.ssi_signo);
                         S.stopping = 1;

@@ -74,3 +74,28 @@ stop_daemon() {
     wait "$D_PID" 2>/dev/null
     D_STATUS=$?
 }
+
+# wait_log PATTERN COUNT: until the daemon's log has COUNT lines matching
+# PATTERN (grep -E), 20 s at most. Waits for a state, not for a time.
+wait_log() {
+    _i=0
+    while [ $_i -lt 800 ]; do
+        [ "$(grep -Ec -- "$1" "$D_LOG" 2>/dev/null)" -ge "$2" ] && return 0
+        kill -0 "$D_PID" 2>/dev/null || return 1
+        sleep 0.025
+        _i=$((_i + 1))
+    done
+    return 1
+}
+
+# hold_queue / release_queue: the daemon's queue hold (SIGUSR1, SIGUSR2:
+# no new tile starts), returning once the log says it took effect. A job
+# submitted while the queue is held stays queued until it is released.
+hold_queue() {
+    _n=$(grep -c "queue paused" "$D_LOG" 2>/dev/null)
+    kill -USR1 "$D_PID" && wait_log "queue paused" $((_n + 1))
+}
+release_queue() {
+    _n=$(grep -c "queue resumed" "$D_LOG" 2>/dev/null)
+    kill -USR2 "$D_PID" && wait_log "queue resumed" $((_n + 1))
+}

@@ -168,18 +168,25 @@ assert re.search(r'\rjob [0-9]+ \[#+\] 100\.0%  6/6 tiles', t), t
 assert 'done' in t.split('100.0%')[-1], t"
 fi
 
-# Ctrl-C during submit: exit 130, the job keeps rendering, no file is left
+# Ctrl-C during submit: exit 130, the job keeps rendering, no file is left.
+# The queue is held, so the job is still unfinished when the signal comes.
+check "the queue is held" hold_queue
 "$TESSERA" submit scenes/fig1.json --spp 32 --width 320 --height 180 \
     -o "$T_TMP/int.exr" 2>"$T_TMP/int.err" &
 cpid=$!
 i=0
-while [ $i -lt 100 ] && ! grep -q accepted "$T_TMP/int.err"; do sleep 0.05; i=$((i + 1)); done
-sleep 0.3
+while [ $i -lt 400 ] && ! grep -q accepted "$T_TMP/int.err"; do sleep 0.025; i=$((i + 1)); done
+intjob=$(sed -n 's/.*job \([0-9][0-9]*\).*/\1/p' "$T_TMP/int.err" | head -n 1)
+check "the job is held queued when SIGINT comes" sh -c \
+    "'$TESSERA' --json status '$intjob' | grep -q '\"state\":\"queued\"'"
 kill -INT $cpid
 wait $cpid
 check "SIGINT exits 130" test $? -eq 130
 check "SIGINT names the job and fetch" grep -Eq 'job [0-9]+ keeps rendering.*tessera fetch' "$T_TMP/int.err"
 check "SIGINT leaves no file" sh -c "! ls '$T_TMP'/int.exr* 2>/dev/null"
+check "the job is still there, unfinished" sh -c \
+    "'$TESSERA' --json status '$intjob' | grep -q '\"state\":\"queued\"'"
+check "the queue is released" release_queue
 iid=$(sed -n 's/.*job \([0-9]*\) accepted.*/\1/p' "$T_TMP/int.err")
 check "the interrupted job can be fetched" "$TESSERA" -q fetch "$iid" -o "$T_TMP/int.exr"
 

@@ -132,12 +132,20 @@ check "list --state done shows three" sh -c \
 
 # --- a client killed mid-stream, then fetch --------------------------------
 # shellcheck disable=SC2086
+# The queue is held, so the job cannot finish before the kill; the client
+# is killed while it streams (ACCEPTED, waiting for tiles).
+check "the queue is held" hold_queue
 submit_bg "$T_TMP/k.json" k $SLOW -o "$T_TMP/k.exr"
 kp=$SUB_PID
-check "killed client's job started" wait_tiles "$k" 3
+kst=$(jget "$k" state)
+check "the killed client's job is held queued ($kst)" [ "$kst" = queued ]
 kill -9 $kp 2>/dev/null
 wait $kp 2>/dev/null
 check "no finished file from the killed client" sh -c "[ ! -e '$T_TMP/k.exr' ]"
+kst=$(jget "$k" state); kdone=$(jget "$k" tiles_done)
+check "the job outlived its client, unfinished ($kst, $kdone tiles)" \
+    sh -c "[ '$kst' = queued ] && [ '$kdone' -eq 0 ]"
+check "the queue is released" release_queue
 check "fetch after the client died: complete and bit-identical" sh -c \
     "'$TESSERA' fetch $k -o '$T_TMP/kf.exr' -q && '$EXRCHECK' same '$T_TMP/kf.exr' '$T_TMP/slow-ref.exr'"
 check "fetch during rendering works too" sh -c \
@@ -170,6 +178,11 @@ check "... bit-identical" sh -c \
 j2=$("$TESSERA" submit $SLOW -o "$T_TMP/j2.exr" -q --detach)
 j3=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/j3.exr" -q --detach)
 check "j2 is part way" wait_tiles "$j2" 12
+# held from here to the kill: j2 cannot finish, j3 cannot start
+check "the queue is held" hold_queue
+j2st=$(jget "$j2" state); j2done=$(jget "$j2" tiles_done); j2n=$(jget "$j2" tiles_total)
+check "j2 is still rendering when killed ($j2st, $j2done of $j2n)" \
+    sh -c "[ '$j2st' = running ] && [ '$j2done' -lt '$j2n' ]"
 check "j3 is queued behind it" sh -c "'$TESSERA' --json status $j3 | grep -q '\"state\":\"queued\"'"
 stop_daemon KILL
 log_mark
