@@ -265,10 +265,42 @@ static void drop_upload(const job *j)
 
 /* --- recovery ------------------------------------------------------- */
 
-static void recover_one(void *ctx, const spool_meta *m)
+/*
+ * A job whose tiles were rendered at another Embree ISA (the spool moved to
+ * another CPU, or embree_config changed) and that is not finished starts
+ * over: Embree decides rays within rounding of a triangle edge with kernels
+ * that round differently on each ISA, so tiles of two ISAs could disagree
+ * along edges, and an image never mixes them (docs/RENDERING.md). A
+ * finished image stays as it is. Returns 0, or -1 with err set.
+ */
+static int recover_isa(spool_meta *m, char *err, size_t errlen)
+{
+    const char *isa = rt_device_isa();
+    if (!strcmp(m->isa, isa))
+        return 0;
+    if (m->state == PROTO_JOB_QUEUED || m->state == PROTO_JOB_RUNNING) {
+        if (m->isa[0]) {
+            if (spool_tiles_discard(J.sp, m->id, err, errlen) < 0)
+                return -1;
+            log_info("job %" PRIu64 ": its tiles were rendered at %s, this "
+                     "daemon runs %s: rendering them all again", m->id, m->isa, isa);
+        }
+        snprintf(m->isa, sizeof m->isa, "%s", isa);
+        m->rays = 0;
+        return spool_write_meta(J.sp, m, err, errlen);
+    }
+    return 0;
+}
+
+static void recover_one(void *ctx, const spool_meta *sm)
 {
     char err[512];
     int *n = ctx;
+    spool_meta mm = *sm, *m = &mm;
+    if (recover_isa(m, err, sizeof err) < 0) {
+        log_warnx("spool: job %" PRIu64 ": %s; left alone", m->id, err);
+        return;
+    }
     job *j = job_new(m, err, sizeof err);
     if (!j) {
         log_warnx("spool: job %" PRIu64 ": %s; left alone", m->id, err);
@@ -812,6 +844,7 @@ static void intake_one(jobs_submission *s)
     }
     m->state = PROTO_JOB_QUEUED;
     m->submitted_ms = jobs_now_ms();
+    snprintf(m->isa, sizeof m->isa, "%s", rt_device_isa());
     if (spool_commit_job(J.sp, m, s->upload_path, err, sizeof err) < 0) {
         log_warnx("job %" PRIu64 ": cannot spool it: %s", m->id, err);
         rt_scene_free(built);

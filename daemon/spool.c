@@ -348,6 +348,7 @@ static char *meta_json(const spool_meta *m)
     json_object_set_new(o, "spp", json_integer(m->spp));
     json_object_set_new(o, "depth", json_integer(m->depth));
     json_object_set_new(o, "message", json_string(m->message));
+    json_object_set_new(o, "embree_isa", json_string(m->isa));
     json_object_set_new(o, "scene_size", json_integer(m->scene_size));
     json_object_set_new(o, "attachments", att);
     char *s = json_dumps(o, JSON_INDENT(1) | JSON_SORT_KEYS);
@@ -393,6 +394,9 @@ static int meta_parse(const char *text, size_t n, spool_meta *m)
         copy_str(m->scene_name, sizeof m->scene_name, json_object_get(o, "scene_name")) < 0 ||
         copy_str(m->owner, sizeof m->owner, json_object_get(o, "owner")) < 0 ||
         copy_str(m->message, sizeof m->message, json_object_get(o, "message")) < 0)
+        goto out;
+    if (json_object_get(o, "embree_isa") &&
+        copy_str(m->isa, sizeof m->isa, json_object_get(o, "embree_isa")) < 0)
         goto out;
     m->client_token = (uint64_t)GETI("client_token");
     m->submitted_ms = GETI("submitted_ms");
@@ -545,6 +549,17 @@ int spool_remove_job(spool *sp, uint64_t id)
     if (rename(dir, trash) < 0)
         return -1;
     return remove_tree(trash);
+}
+
+int spool_tiles_discard(spool *sp, uint64_t id, char *err, size_t errlen)
+{
+    char p[PATH_MAX + 48];
+    snprintf(p, sizeof p, "%s/jobs/%" PRIu64 "/tiles", sp->dir, id);
+    if (truncate(p, 0) < 0 && errno != ENOENT) {
+        snprintf(err, errlen, "%s: %s", p, strerror(errno));
+        return -1;
+    }
+    return 0;
 }
 
 spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,

@@ -41,6 +41,8 @@ typedef struct spool_meta {
     int32_t ov_width, ov_height, ov_spp, ov_depth;  /* as submitted */
     uint32_t spp, depth;            /* effective, after overrides */
     char message[PROTO_MAX_MESSAGE];/* why it failed or was cancelled */
+    char isa[16];                   /* Embree ISA its tiles are rendered at
+                                     * ("" in a spool older than this) */
     uint32_t scene_size;            /* JSON bytes at the start of upload */
     uint32_t nattach;
     char attach_name[PROTO_MAX_ATTACHMENTS][PROTO_MAX_NAME + 1];
@@ -109,6 +111,10 @@ typedef struct spool_tiles spool_tiles;
 spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
                               uint64_t *rays, char *err, size_t errlen);
 void spool_tiles_close(spool_tiles *t);
+
+/* Empties job id's tile log (its tiles are to be rendered again): 0, or
+ * -1 with err set. The log must not be open. */
+int spool_tiles_discard(spool *sp, uint64_t id, char *err, size_t errlen);
 
 /* Tiles present, and whether tile i is. */
 uint32_t spool_tiles_count(spool_tiles *t);
