@@ -36,6 +36,7 @@
 
 #include <assert.h>
 #include <pthread.h>
+#include <stdatomic.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -374,14 +375,34 @@ static void halves_scalar(const float *src, uint16_t *dst, size_t n)
         dst[i] = half_of(src[i]);
 }
 
-static void (*halves)(const float *, uint16_t *, size_t);
+static void (*_Atomic halves)(const float *, uint16_t *, size_t);
 static pthread_once_t halves_once = PTHREAD_ONCE_INIT;
 
+/* The wide path where the CPU has it, unless TESSERA_EXRIO_NARROW is set
+ * to anything but "0" or exrio_set_narrow(1) was called. */
 static void halves_pick(void)
 {
+    const char *env = getenv("TESSERA_EXRIO_NARROW");
+    int narrow = env && *env && strcmp(env, "0") != 0;
     __builtin_cpu_init();
-    halves = __builtin_cpu_supports("avx") && __builtin_cpu_supports("f16c")
-             ? halves_f16c : halves_scalar;
+    if (!atomic_load(&halves))
+        atomic_store(&halves, !narrow && __builtin_cpu_supports("avx") &&
+                              __builtin_cpu_supports("f16c")
+                              ? halves_f16c : halves_scalar);
+}
+
+void exrio_set_narrow(int on)
+{
+    __builtin_cpu_init();
+    atomic_store(&halves, !on && __builtin_cpu_supports("avx") &&
+                          __builtin_cpu_supports("f16c")
+                          ? halves_f16c : halves_scalar);
+}
+
+const char *exrio_half_path(void)
+{
+    pthread_once(&halves_once, halves_pick);
+    return atomic_load(&halves) == halves_f16c ? "f16c" : "scalar";
 }
 
 /*
@@ -410,7 +431,7 @@ static exr_result_t pack_half_rgba(exr_encode_pipeline_t *pipe)
     for (int y = 0; y < pipe->chunk.height; y++) {
         const float *src = (const float *)(base + (size_t)y *
                                            (size_t)pipe->channels[0].user_line_stride);
-        halves(src, row, 4 * (size_t)w);
+        atomic_load_explicit(&halves, memory_order_relaxed)(src, row, 4 * (size_t)w);
         int x = 0;
         /* eight pixels at a time: a 4x8 transpose of 16-bit values by
          * unpacking (SSE2 is in every x86-64) */

@@ -104,6 +104,17 @@ int exrio_encode_tile(exrio_encoder *enc, int tx, int ty, const float *rgba,
 void exrio_encoder_free(exrio_encoder *enc);
 
 /*
+ * Half chunks are packed with F16C where the CPU has it (AVX and F16C,
+ * chosen at run time) and with a scalar converter elsewhere; both give the
+ * same bytes. The environment variable TESSERA_EXRIO_NARROW=1 (read at the
+ * first encode) or exrio_set_narrow(1) forces the scalar path, so the
+ * narrow path can be run, and compared, on a CPU that has the wide one.
+ * exrio_half_path names the one in use: "f16c" or "scalar".
+ */
+void exrio_set_narrow(int on);
+const char *exrio_half_path(void);
+
+/*
  * Stores encoded chunks in a file, in any order. The caller serialises calls
  * on one writer.
  */

@@ -1134,6 +1134,79 @@ static void test_rle_blocks(void)
     unlink(tmp_path("rle.exr"));
 }
 
+/*
+ * The F16C and the scalar half packers give the same chunk bytes, for
+ * every kind of value: both rounding ties, the edges of the normal and
+ * subnormal ranges, overflow to infinity, infinities and NaNs (quiet and
+ * signalling, with payloads), signed zeros, and ordinary pixels. Whole
+ * tiles go through the real encoder, once on each path.
+ */
+TEST(test_half_paths)
+{
+    static const uint32_t special[] = {
+        0x00000000u, 0x80000000u, 0x3f800000u, 0xbf800000u,
+        0x477fe000u, 0x477ff000u, 0x477fefffu, 0x47800000u,     /* 65504, ties to inf */
+        0x38800000u, 0x387fffffu, 0x33800000u, 0x33000000u, 0x33000001u,
+        0x32ffffffu, 0x37800000u, 0x37801000u, 0x37803000u,     /* subnormal ties */
+        0x3f801000u, 0x3f803000u, 0x3f800fffu, 0x3f801001u,     /* normal ties */
+        0x7f800000u, 0xff800000u, 0x7fc00000u, 0xffc00000u,
+        0x7fa00000u, 0x7f800001u, 0x7fffffffu, 0x7fc02000u,     /* NaN payloads */
+        0x00000001u, 0x007fffffu, 0x80000001u, 0x3effffffu,
+    };
+    exrio_info info = {.width = 37, .height = 21, .tile_w = 16, .tile_h = 16,
+                       .pixel_type = EXRIO_HALF, .compression = 0};
+    size_t n = (size_t)info.width * (size_t)info.height * 4;
+    float *img = malloc(n * sizeof *img);
+    uint32_t s = 12345;
+    char err[256];
+
+    CHECK(img != NULL);
+    if (!img)
+        return;
+    for (size_t i = 0; i < n; i++) {
+        uint32_t bits;
+        s = s * 1664525u + 1013904223u;
+        if (i % 3 == 0)
+            bits = special[(s >> 8) % (sizeof special / sizeof special[0])];
+        else
+            bits = s;                   /* any float at all */
+        memcpy(&img[i], &bits, sizeof bits);
+    }
+    int comps[] = {0, exrio_compression_parse("rle"), exrio_compression_parse("zip"),
+                   exrio_compression_parse("piz")};
+    for (size_t ci = 0; ci < sizeof comps / sizeof comps[0]; ci++) {
+        info.compression = comps[ci];
+        for (int ty = 0; ty < exrio_tiles_y(&info); ty++)
+            for (int tx = 0; tx < exrio_tiles_x(&info); tx++) {
+                float *tile = cut_tile(&info, img, tx, ty);
+                uint8_t *bytes[2] = {NULL, NULL};
+                size_t len[2] = {0, 0};
+                for (int narrow = 0; narrow < 2; narrow++) {
+                    exrio_set_narrow(narrow);
+                    CHECK(strcmp(exrio_half_path(), narrow ? "scalar" : "f16c") == 0 ||
+                          (!narrow && !__builtin_cpu_supports("f16c")));
+                    exrio_encoder *enc = exrio_encoder_new(&info, err, sizeof err);
+                    const uint8_t *chunk;
+                    CHECK(enc && exrio_encode_tile(enc, tx, ty, tile, &chunk, &len[narrow],
+                                                   err, sizeof err) == 0);
+                    if (enc) {
+                        bytes[narrow] = malloc(len[narrow]);
+                        if (bytes[narrow])
+                            memcpy(bytes[narrow], chunk, len[narrow]);
+                    }
+                    exrio_encoder_free(enc);
+                }
+                CHECK(bytes[0] && bytes[1] && len[0] == len[1] &&
+                      memcmp(bytes[0], bytes[1], len[0]) == 0);
+                free(bytes[0]);
+                free(bytes[1]);
+                free(tile);
+            }
+    }
+    exrio_set_narrow(0);
+    free(img);
+}
+
 int main(void)
 {
     snprintf(tmpdir, sizeof tmpdir, "/tmp/test_exrio.XXXXXX");
@@ -1157,6 +1230,7 @@ int main(void)
     RUN(test_read_errors);
     RUN(test_exrheader_accepts);
     RUN(test_png_preview);
+    RUN(test_half_paths);
     remove_tmpdir();
     return test_summary("test_exrio");
 }
