@@ -99,3 +99,16 @@ release_queue() {
     _n=$(grep -c "queue resumed" "$D_LOG" 2>/dev/null)
     kill -USR2 "$D_PID" && wait_log "queue resumed" $((_n + 1))
 }
+
+# step_queue: releases the held queue and holds it again as soon as the
+# log says it was released, so the workers take a few tiles in between
+# (the tiles they took still finish). A test that needs a job part way
+# steps until the job has a tile, and never races the whole render. (The
+# two signals are sent one after the other: pending together, SIGUSR1 would
+# be delivered first.)
+step_queue() {
+    _r=$(grep -c "queue resumed" "$D_LOG" 2>/dev/null)
+    _p=$(grep -c "queue paused" "$D_LOG" 2>/dev/null)
+    kill -USR2 "$D_PID" && wait_log "queue resumed" $((_r + 1)) &&
+        kill -USR1 "$D_PID" && wait_log "queue paused" $((_p + 1))
+}

@@ -15,10 +15,12 @@ jget() {
         python3 -c 'import json,sys; print(json.load(sys.stdin)[sys.argv[1]])' "$2"
 }
 
-# wait_tiles JOB N: until the job has at least N tiles (10 s at most)
-wait_tiles() {
+# wait_tiles JOB N: until the job has at least N tiles (10 s at most);
+# wait_tiles_for JOB N POLLS: the same for POLLS tries 25 ms apart
+wait_tiles() { wait_tiles_for "$1" "$2" 400; }
+wait_tiles_for() {
     _i=0
-    while [ $_i -lt 400 ]; do
+    while [ $_i -lt "$3" ]; do
         _d=$(jget "$1" tiles_done)
         [ -n "$_d" ] && [ "$_d" -ge "$2" ] && return 0
         sleep 0.025
@@ -173,13 +175,20 @@ check "... and completes" "$TESSERA" wait "$j1"
 check "... bit-identical" sh -c \
     "'$TESSERA' fetch $j1 -o '$T_TMP/j1f.exr' -q && '$EXRCHECK' same '$T_TMP/j1f.exr' '$T_TMP/small-ref.exr'"
 
-# mid-tiles (one job running) and while queued (one waiting behind it)
+# mid-tiles (one job running) and while queued (one waiting behind it).
+# Held from here to the kill, and stepped until j2 has a tile: j2 cannot
+# finish, j3 cannot start.
+check "the queue is held" hold_queue
 # shellcheck disable=SC2086
 j2=$("$TESSERA" submit $SLOW -o "$T_TMP/j2.exr" -q --detach)
 j3=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/j3.exr" -q --detach)
-check "j2 is part way" wait_tiles "$j2" 12
-# held from here to the kill: j2 cannot finish, j3 cannot start
-check "the queue is held" hold_queue
+steps=0
+while [ $steps -lt 100 ]; do
+    step_queue || break
+    steps=$((steps + 1))
+    wait_tiles_for "$j2" 1 40 && break
+done
+check "j2 is part way after $steps steps of the queue" wait_tiles "$j2" 1
 j2st=$(jget "$j2" state); j2done=$(jget "$j2" tiles_done); j2n=$(jget "$j2" tiles_total)
 check "j2 is still rendering when killed ($j2st, $j2done of $j2n)" \
     sh -c "[ '$j2st' = running ] && [ '$j2done' -lt '$j2n' ]"
@@ -193,7 +202,7 @@ have=$(log_since | sed -n "s/.*job $j2 recovered: [a-z]*, \([0-9]*\) of \([0-9]*
 kept=${have% *}
 ntiles=${have#* }
 rendered=$(log_since | grep -c "job $j2: tile [0-9]* rendered")
-check "restart kept the finished tiles ($kept of $ntiles)" sh -c "[ -n '$kept' ] && [ '$kept' -ge 12 ]"
+check "restart kept the finished tiles ($kept of $ntiles)" sh -c "[ -n '$kept' ] && [ '$kept' -ge 1 ] && [ '$kept' -ge '$j2done' ]"
 check "only the missing tiles were rendered again ($rendered = $ntiles - $kept)" \
     [ "$rendered" -eq $((ntiles - kept)) ]
 check "killed mid-render: bit-identical" sh -c \

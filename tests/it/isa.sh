@@ -122,12 +122,18 @@ if [ "$cpu" != sse4.2 ] && [ "$cpu" != sse2 ]; then
     j=$("$TESSERA" submit scenes/fig1.json --width 640 --height 360 --tile 16 -o "$T_TMP/h.exr" -q --detach)
     check "meta.json records the job's ISA" \
         grep -q '"embree_isa": "sse4.2"' "$D_SPOOL/jobs/$j/meta.json"
-    check "the queue is released" release_queue
+    # stepped, never released, until the job has tiles: it cannot finish
     n=0
-    while [ "$(jget "$j" tiles_done)" -lt 3 ] && [ $n -lt 800 ]; do sleep 0.025; n=$((n + 1)); done
-    check "the queue is held again" hold_queue
+    while [ $n -lt 100 ]; do
+        step_queue || break
+        n=$((n + 1))
+        k=0
+        while [ "$(jget "$j" tiles_done)" -lt 3 ] && [ $k -lt 20 ]; do
+            sleep 0.025; k=$((k + 1)); done
+        [ "$(jget "$j" tiles_done)" -ge 3 ] && break
+    done
     jst=$(jget "$j" state); jdone=$(jget "$j" tiles_done); jn=$(jget "$j" tiles_total)
-    check "the job is part way at sse4.2 ($jst, $jdone of $jn tiles)" \
+    check "the job is part way at sse4.2 after $n steps ($jst, $jdone of $jn tiles)" \
         sh -c "[ '$jst' = running ] && [ '$jdone' -ge 3 ] && [ '$jdone' -lt '$jn' ]"
     stop_daemon
     mark=$(wc -l <"$D_LOG")
