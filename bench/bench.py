@@ -109,8 +109,9 @@ class Bench:
         return wall, ru.ru_maxrss, p.returncode, text
 
     def tessera_render(self, scene, w, h, spp, depth=-1, threads=None,
-                       compression=None, tag='t'):
-        """One `tesserad render`; returns a run record."""
+                       compression=None, tag='t', isa=None):
+        """One `tesserad render` (with isa: Embree forced to that ISA);
+        returns a run record."""
         out = os.path.join(self.tmp, tag + '.exr')
         sj = os.path.join(self.tmp, tag + '.stats.json')
         cmd = [self.tesserad, 'render', scene, '-o', out, '--width', str(w),
@@ -120,6 +121,8 @@ class Bench:
             cmd += ['--depth', str(depth)]
         if compression:
             cmd += ['--compression', compression]
+        if isa:
+            cmd += ['--embree-config', 'isa=' + isa]
         wall, rss, rc, _ = self.spawn(cmd, logname=tag)
         if rc != 0:
             return None
@@ -133,7 +136,8 @@ class Bench:
                     render_wall=st['render_s'], rays=rays,
                     total_rays=sum(rays.values()),
                     exr_bytes=os.path.getsize(out),
-                    triangles=st['triangles'], stats=st)
+                    triangles=st['triangles'], stats=st,
+                    isa=st.get('embree_isa'))
 
     def pov_render(self, pov, w, h, spp, threads=None, incdir=None,
                    declares=(), tag='p'):
@@ -523,6 +527,49 @@ class Bench:
             out.append(dict(frame=label, rows=rows))
         self.res['compression'] = out
 
+    def isas(self):
+        """Rays/s at each Embree ISA this CPU runs, on the spheres and the
+        1M-triangle mesh (a lab machine without AVX-512 runs the AVX2 or
+        SSE4.2 row), alternating the ISAs round by round."""
+        ver = subprocess.run([self.tesserad, '--version'], capture_output=True,
+                             text=True).stdout
+        m = re.search(r'^embree isa: (\S+)', ver, re.M)
+        widest = m.group(1) if m else '?'
+        order = ['sse4.2', 'avx2', 'avx512']
+        isas = order[:order.index(widest) + 1] if widest in order else []
+        sph = os.path.join(ROOT, 'scenes', 'spheres.json')
+        mjs, _ = self.mesh(10000 if self.quick else 1000000)
+        frames = [('spheres', 'spheres 480x270, 1 spp' if self.quick else
+                   'spheres 1920x1080, 4 spp', sph,
+                   (480, 270, 1) if self.quick else (1920, 1080, 4)),
+                  ('mesh', 'mesh 10k tris 480x270, 1 spp' if self.quick else
+                   'mesh 1M tris 1920x1080, 1 spp', mjs,
+                   (480, 270, 1) if self.quick else (1920, 1080, 1))]
+        reps = 1 if self.quick else 3
+        out = []
+        for key, label, scene, (w, h, spp) in frames:
+            self.log('ISAs: %s' % label)
+            runs = {i: [] for i in isas}
+            for _ in range(reps):
+                for i in isas:
+                    r = self.tessera_render(scene, w, h, spp, tag='isa.' + key,
+                                            isa=i)
+                    if r:
+                        runs[i].append(r)
+            rows = []
+            for i in isas:
+                rs = runs[i]
+                if not rs:
+                    continue
+                mr = [r['total_rays'] / r['render_wall'] * 1e-6 for r in rs]
+                rows.append(dict(isa=i, reported=rs[0]['isa'],
+                                 mrays=statistics.median(mr), best=max(mr),
+                                 wall=statistics.median(r['wall'] for r in rs),
+                                 render=statistics.median(r['render_wall']
+                                                          for r in rs)))
+            out.append(dict(key=key, frame=label, rows=rows))
+        self.res['isas'] = dict(widest=widest, frames=out)
+
     # ------------------------------------------------------------ targets
 
     def targets(self):
@@ -563,6 +610,25 @@ class Bench:
              max(rle) if rle else None,
              lambda v: v <= TARGETS['encode_share'], pct),
         ]
+        # the two speed targets again at AVX2, what most lab CPUs run:
+        # POV-Ray's medians from the comparison against Tessera's AVX2 runs
+        isa = {f['key']: {r['isa']: r for r in f['rows']}
+               for f in self.res.get('isas', {}).get('frames', [])}
+        a2 = isa.get('spheres', {}).get('avx2')
+        p4 = cmp_.get('spheres_4', {}).get('pov')
+        t4 = cmp_.get('spheres_4', {}).get('tessera')
+        if a2 and p4 and t4:
+            v = (p4['wall']['median'] / p4['rays']['camera']) / (
+                a2['wall'] / t4['rays']['camera'])
+        else:
+            v = None
+        rows.append(('... the same at AVX2 (Embree forced to isa=avx2)', v,
+                     lambda v: v >= TARGETS['spheres_speedup'], x))
+        m2 = isa.get('mesh', {}).get('avx2')
+        p1 = cmp_.get('mesh_1', {}).get('pov')
+        rows.append(('... the 1M-triangle scene at AVX2',
+                     p1['wall']['median'] / m2['wall'] if m2 and p1 else None,
+                     lambda v: v >= TARGETS['mesh_speedup'], x))
         for name, v, ok, fmt in rows:
             self.res['targets'].append(dict(
                 target=name, value=v, met=None if v is None else ok(v),
@@ -606,6 +672,7 @@ class Bench:
         self.scaling()
         self.daemon()
         self.compression()
+        self.isas()
         self.targets()
         self.res['machine']['loadavg_end'] = os.getloadavg()
         self.res['seconds'] = time.monotonic() - t0
@@ -940,6 +1007,28 @@ def report(res):
                              if r else '— | —')
             L.append('| %s%s | %s |' % (c, ' (default)' if c == 'rle' else
                                         '', ' | '.join(cells)))
+        L.append('')
+    isa = res.get('isas')
+    if isa and isa.get('frames'):
+        L.append('### Rays/s by Embree ISA (all rays; `--embree-config '
+                 'isa=NAME`, median of the rounds)')
+        L.append('')
+        L.append('This CPU runs up to %s. A lab CPU without AVX-512 runs '
+                 'the AVX2 row, an older one the SSE4.2 row (the images: '
+                 'docs/RENDERING.md, "The same bits on every CPU").'
+                 % isa['widest'])
+        L.append('')
+        head(L, 'frame', 'ISA', 'Mrays/s median', 'best', 'render s',
+             'wall s', 'vs widest')
+        for f in isa['frames']:
+            top = f['rows'][-1]['mrays'] if f['rows'] else None
+            for r in f['rows']:
+                L.append(row(f['frame'], r['isa'] + ('' if r['reported'] ==
+                                                     r['isa'] else
+                                                     ' (ran %s)' % r['reported']),
+                             '%.1f' % r['mrays'], '%.1f' % r['best'],
+                             f3(r['render']), f3(r['wall']),
+                             '%.0f%%' % (100 * r['mrays'] / top) if top else '—'))
         L.append('')
     if res.get('failures'):
         L.append('**Failures:** ' + '; '.join(res['failures']))
