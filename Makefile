@@ -42,7 +42,7 @@ LIBS_SYSTEMD := -lsystemd
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
               render/trace.c render/camera.c render/sphere.c
-EXRIO_SRC  := render/exrio.c render/exrrle.c render/preview.c
+EXRIO_SRC  := render/exrio.c render/exrrle.c render/preview.c render/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/stream.c \
               daemon/upload.c \

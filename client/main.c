@@ -37,9 +37,11 @@ static const command commands[NCMDS] = {
         "Uploads SCENE.json and the mesh files it names (\"file\" of mesh\n"
         "objects, read relative to the scene's folder), then receives the\n"
         "image tile by tile into OUT.exr (written as OUT.exr.tmp.PID, renamed\n"
-        "when complete). A broken connection is retried for 30 s and the\n"
-        "stream resumed without losing or repeating a tile. On Ctrl-C the\n"
-        "job keeps rendering on the server: `tessera fetch JOB` gets it.\n"},
+        "when complete; a device or FIFO such as /dev/null is written into,\n"
+        "never replaced, and - is standard output). A broken connection is\n"
+        "retried for 30 s and the stream resumed without losing or repeating\n"
+        "a tile. On Ctrl-C the job keeps rendering on the server: `tessera\n"
+        "fetch JOB` gets it.\n"},
     [C_STATUS] = {"status", 1, cmd_jobs_status, "JOB", "show one job", ""},
     [C_LIST] = {"list", 0, cmd_jobs_list, "[--state S]", "list the jobs",
         "Columns: id, state, priority, progress, size, spp, label (or scene),\n"
@@ -55,7 +57,7 @@ static const command commands[NCMDS] = {
         "write a job's image (waiting for missing tiles)",
         "Works while the job renders, after it finished and after the daemon\n"
         "restarted. The file is written as OUT.exr.tmp.PID and renamed when\n"
-        "complete.\n"},
+        "complete (a device or FIFO is written into; - is standard output).\n"},
     [C_HELP] = {"help", -1, NULL, "[COMMAND]", "this help, or a command's", ""},
 };
 

@@ -3,6 +3,10 @@
  * final path, written with exrio_writer from the chunks exactly as the
  * server sent them, renamed into place only once complete.
  *
+ * Where the file forms and how it reaches the final path is outfile.c's: a
+ * temporary file renamed over a regular file, or copied into a device or
+ * FIFO (never replacing it), "-" being standard output.
+ *
  * The header comes from IMAGE_INFO alone (exrio builds it the way the
  * server's encoder did, so the chunk bytes stay valid). A bitmap records
  * every tile written: it refuses a second copy of a tile and it is the
@@ -19,10 +23,11 @@
 
 #include "client/client.h"
 #include "render/exrio.h"
+#include "render/outfile.h"
 
 struct output {
     char *path;             /* final */
-    char *tmp;              /* PATH.tmp.PID */
+    outfile of;             /* the temporary file and how it gets there */
     exrio_writer *w;
     exrio_info info;
     uint32_t tiles_x, ntiles, written;
@@ -42,13 +47,14 @@ int output_set_preview(output *o, const char *png, client_err *e)
     return 0;
 }
 
-/* The finished file, read back through OpenEXRCore, as an sRGB PNG. */
+/* The finished temporary file, read back through OpenEXRCore, as an sRGB
+ * PNG (before it moves: a FIFO or a device cannot be read back). */
 static int write_preview(output *o, client_err *e)
 {
     char err[512];
     exrio_info info;
     float *px = NULL;
-    int rc = exrio_read(o->path, &info, &px, err, sizeof err);
+    int rc = exrio_read(o->of.tmp, &info, &px, err, sizeof err);
     if (rc == 0)
         rc = preview_write_png(o->preview, info.width, info.height, px, err,
                                sizeof err);
@@ -61,33 +67,20 @@ static int write_preview(output *o, client_err *e)
 output *output_new(const char *path, client_err *e)
 {
     output *o = calloc(1, sizeof *o);
-    size_t n = strlen(path) + 32;
-    struct stat st;
-    int fd;
+    char err[512];
 
-    if (!o || !(o->path = strdup(path)) || !(o->tmp = malloc(n))) {
+    if (!o || !(o->path = strdup(path))) {
         client_err_set(e, EX_OSERR, "out of memory");
         goto fail;
     }
-    snprintf(o->tmp, n, "%s.tmp.%ld", path, (long)getpid());
-    if (stat(path, &st) == 0 && S_ISDIR(st.st_mode)) {
-        client_err_set(e, EX_CANTCREAT, "%s: is a directory", path);
+    if (outfile_plan(&o->of, path, err, sizeof err) < 0) {
+        client_err_set(e, EX_CANTCREAT, "%s", err);
         goto fail;
     }
-    /* fail before anything is submitted when the folder takes no file */
-    fd = open(o->tmp, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-    if (fd < 0) {
-        client_err_set(e, EX_CANTCREAT, "%s: cannot create %s: %s", path,
-                       o->tmp, strerror(errno));
-        goto fail;
-    }
-    close(fd);
-    unlink(o->tmp);
     return o;
 fail:
     if (o) {
         free(o->path);
-        free(o->tmp);
         free(o);
     }
     return NULL;
@@ -111,7 +104,7 @@ int output_begin(output *o, const proto_image_info *ii, client_err *e)
         client_err_set(e, EX_OSERR, "out of memory");
         return -1;
     }
-    o->w = exrio_writer_open(o->tmp, &o->info, err, sizeof err);
+    o->w = exrio_writer_open(o->of.tmp, &o->info, err, sizeof err);
     if (!o->w) {
         /* exrio_info_check failing means the server's IMAGE_INFO is one
          * the protocol allows but no EXR writer can declare */
@@ -174,15 +167,15 @@ int output_commit(output *o, client_err *e)
         client_err_set(e, EX_CANTCREAT, "%s", err);
         return -1;
     }
-    if (rename(o->tmp, o->path) < 0) {
-        client_err_set(e, EX_CANTCREAT, "cannot rename %s to %s: %s", o->tmp,
-                       o->path, strerror(errno));
-        unlink(o->tmp);
+    client_err pe = {0};
+    int prc = o->preview ? write_preview(o, &pe) : 0;
+    if (outfile_commit(&o->of, err, sizeof err) < 0) {
+        client_err_set(e, EX_CANTCREAT, "%s", err);
         return -1;
     }
-    if (o->preview)
-        return write_preview(o, e);
-    return 0;
+    if (prc < 0)
+        *e = pe;
+    return prc;
 }
 
 const char *output_path(const output *o)
@@ -198,6 +191,5 @@ void output_free(output *o)
     free(o->have);
     free(o->preview);
     free(o->path);
-    free(o->tmp);
     free(o);
 }

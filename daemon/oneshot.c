@@ -4,8 +4,10 @@
  * Reads a scene (and the binary meshes it names, relative to the scene
  * file), renders every tile with a pool of threads that pull tiles in a
  * chosen order, encodes each tile into its EXR chunk in the worker, and
- * writes the chunks as they finish into a temporary file that is renamed
- * into place once complete. Optionally writes a PNG preview.
+ * writes the chunks as they finish into a temporary file that reaches the
+ * output once complete (outfile.c: renamed over a regular file, copied into
+ * a device or FIFO, "-" for standard output). Optionally writes a PNG
+ * preview.
  *
  * The daemon's job path renders through the same rt_render_tile and
  * exrio_encode_tile, so its pixels equal these.
@@ -27,6 +29,7 @@
 
 #include "daemon/daemon.h"
 #include "render/exrio.h"
+#include "render/outfile.h"
 #include "render/limits.h"
 #include "render/render.h"
 
@@ -399,6 +402,12 @@ int oneshot_main(int argc, char **argv)
         return EX_USAGE;
     }
     const char *scene_path = argv[optind];
+    char err[512];
+    outfile of;
+    if (outfile_plan(&of, out, err, sizeof err) < 0) {
+        fprintf(stderr, "tesserad render: %s\n", err);
+        return EX_CANTCREAT;
+    }
     rt_error rerr;
     if (rt_device_init(embree_cfg, &rerr) < 0) {
         fprintf(stderr, "tesserad render: --embree-config: %s\n", rerr.msg);
@@ -406,7 +415,6 @@ int oneshot_main(int argc, char **argv)
     }
 
     double t_start = now();
-    char err[512];
     size_t len;
     char *json = slurp(scene_path, RT_MAX_SCENE_BYTES, &len, err, sizeof err);
     if (!json) {
@@ -448,8 +456,6 @@ int oneshot_main(int argc, char **argv)
     pthread_mutex_init(&os.lock, NULL);
     atomic_init(&os.next, 0);
     atomic_init(&os.failed, 0);
-    char tmp[PATH_MAX];
-    snprintf(tmp, sizeof tmp, "%s.tmp.%ld", out, (long)getpid());
     pthread_t *tids = calloc((size_t)threads, sizeof *tids);
     if (!os.order || !tids) {
         fprintf(stderr, "tesserad render: out of memory\n");
@@ -463,7 +469,7 @@ int oneshot_main(int argc, char **argv)
         }
     }
     build_order(os.order, exrio_tiles_x(&os.info), exrio_tiles_y(&os.info), order);
-    os.writer = exrio_writer_open(tmp, &os.info, err, sizeof err);
+    os.writer = exrio_writer_open(of.tmp, &os.info, err, sizeof err);
     if (!os.writer) {
         fprintf(stderr, "tesserad render: %s\n", err);
         rc = EX_CANTCREAT;
@@ -495,9 +501,8 @@ int oneshot_main(int argc, char **argv)
         rc = EX_CANTCREAT;
         goto done;
     }
-    if (rename(tmp, out) < 0) {
-        fprintf(stderr, "tesserad render: %s: %s\n", out, strerror(errno));
-        unlink(tmp);
+    if (outfile_commit(&of, err, sizeof err) < 0) {
+        fprintf(stderr, "tesserad render: %s\n", err);
         rc = EX_CANTCREAT;
         goto done;
     }

@@ -190,6 +190,31 @@ check "the queue is released" release_queue
 iid=$(sed -n 's/.*job \([0-9]*\) accepted.*/\1/p' "$T_TMP/int.err")
 check "the interrupted job can be fetched" "$TESSERA" -q fetch "$iid" -o "$T_TMP/int.exr"
 
+# --- outputs that are not regular files: written into, never replaced -----
+"$TESSERAD" render scenes/tiny.json -o "$T_TMP/od-ref.exr" -q
+mkfifo "$T_TMP/od-fifo"
+timeout 60 cat "$T_TMP/od-fifo" >"$T_TMP/od-from-fifo.exr" &
+cat_pid=$!
+check "submit -o FIFO" "$TESSERA" -q submit scenes/tiny.json -o "$T_TMP/od-fifo"
+wait $cat_pid
+check "submit -o FIFO: still a FIFO, the reader got the EXR" sh -c \
+    "[ -p '$T_TMP/od-fifo' ] && '$EXRCHECK' same '$T_TMP/od-from-fifo.exr' '$T_TMP/od-ref.exr'"
+check "submit -o -: the EXR on standard output" sh -c \
+    "'$TESSERA' -q submit scenes/tiny.json -o - >'$T_TMP/od-stdout.exr' &&
+     '$EXRCHECK' same '$T_TMP/od-stdout.exr' '$T_TMP/od-ref.exr'"
+if [ "$(id -u)" -eq 0 ]; then
+    mknod -m 666 "$T_TMP/od-null" c 1 3
+    check "submit -o a character device (as root)" \
+        "$TESSERA" -q submit scenes/tiny.json -o "$T_TMP/od-null"
+    j=$("$TESSERA" --json list | tail -n 1 | sed -n 's/.*"job":\([0-9]*\).*/\1/p')
+    check "fetch -o a character device" "$TESSERA" -q fetch "$j" -o "$T_TMP/od-null"
+    check "the device is still that device" sh -c \
+        "[ -c '$T_TMP/od-null' ] && [ \"\$(stat -c %t:%T '$T_TMP/od-null')\" = 1:3 ]"
+else
+    echo "client: skipped the device output checks: mknod needs root"
+fi
+check "no temporary file is left beside them" sh -c "! ls '$T_TMP' | grep -q 'od-.*\.tmp\.'"
+
 # --- a daemon restart ----------------------------------------------------------
 stop_daemon
 start_daemon

@@ -97,4 +97,32 @@ check "no output left behind by a failed render" sh -c "[ ! -e '$T_TMP/x.exr' ]"
 check_fails "unwritable output" 73 "" \
     "$TESSERAD" render scenes/fig3.json -o /nonexistent-dir/x.exr -q
 
+# outputs that are not regular files are written into, never replaced
+# (a device made here, never the machine's own /dev/null)
+"$TESSERAD" render scenes/tiny.json -o "$T_TMP/plain.exr" --threads 1 -q
+mkfifo "$T_TMP/fifo"
+timeout 60 cat "$T_TMP/fifo" >"$T_TMP/from-fifo.exr" &
+cat_pid=$!
+check "-o FIFO: renders" "$TESSERAD" render scenes/tiny.json -o "$T_TMP/fifo" --threads 1 -q
+wait $cat_pid
+check "-o FIFO: still a FIFO" test -p "$T_TMP/fifo"
+check "-o FIFO: the reader got the whole EXR" \
+    "$EXRCHECK" same "$T_TMP/from-fifo.exr" "$T_TMP/plain.exr"
+check "-o -: the EXR goes to standard output" sh -c \
+    "'$TESSERAD' render scenes/tiny.json -o - --threads 1 -q >'$T_TMP/stdout.exr' &&
+     '$EXRCHECK' same '$T_TMP/stdout.exr' '$T_TMP/plain.exr'"
+if [ "$(id -u)" -eq 0 ]; then
+    mknod -m 666 "$T_TMP/null" c 1 3
+    check "-o a character device (as root): renders" \
+        "$TESSERAD" render scenes/tiny.json -o "$T_TMP/null" -q
+    check "-o a character device: still that device" sh -c \
+        "[ -c '$T_TMP/null' ] && [ \"\$(stat -c %t:%T '$T_TMP/null')\" = 1:3 ]"
+else
+    echo "render: skipped the device output check: mknod needs root"
+fi
+check "no temporary file is left beside the outputs" sh -c \
+    "! ls '$T_TMP' | grep -q '\.tmp\.'"
+check_fails "-o a directory: refused before rendering" 73 "is a directory" \
+    "$TESSERAD" render scenes/tiny.json -o "$T_TMP"
+
 finish render
