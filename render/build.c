@@ -3,7 +3,8 @@
  *
  * Owns the process-wide Embree device (created once: by rt_device_init with
  * the user's configuration, or on first use with Embree's defaults), the
- * name of the ISA level its kernels run at, and the life cycle of struct rt_scene: rt_scene_load parses (scene.c), then
+ * name of the ISA level its kernels run at, and the life cycle of struct
+ * rt_scene: rt_scene_load parses (scene.c), then
  * attaches one Embree geometry per object, with geomID equal to the object's
  * index, and commits the BVH. Meshes share their vertex and index arrays with
  * Embree (no copy); analytic spheres are user geometry (sphere.c).
