@@ -45,11 +45,12 @@ static void usage(FILE *f)
 "\n"
 "'tesserad render --help' lists the one-shot options. Signals: SIGTERM or\n"
 "SIGINT stop the daemon (accepted jobs stay in the spool), SIGHUP reloads\n"
-"the config file. Exit status: 0 stopped cleanly, %d usage or config error,\n"
-"%d cannot listen, %d cannot use the spool.\n"
+"the config file, SIGUSR1 holds the queue and SIGUSR2 releases it. Exit\n"
+"status: 0 stopped cleanly, %d usage or config error, %d cannot listen,\n"
+"%d cannot use the spool, %d the spool is in use by another tesserad.\n"
 "Under systemd (readiness, status, watchdog, socket activation of the fds\n"
 "named tcp, unix and modbus): see tesserad(8).\n",
-            EX_USAGE, EX_UNAVAILABLE, EX_CANTCREAT);
+            EX_USAGE, EX_UNAVAILABLE, EX_CANTCREAT, EX_TEMPFAIL);
 }
 
 /*

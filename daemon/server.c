@@ -886,9 +886,10 @@ int server_run(const config *cfg, server_reload_fn reload)
     raise_fd_limit();
     if (stream_init() < 0)
         fatalx(EX_OSERR, "out of memory");
-    S.sp = spool_open(cfg->spool, err, sizeof err);
+    int busy;
+    S.sp = spool_open(cfg->spool, &busy, err, sizeof err);
     if (!S.sp)
-        fatalx(EX_CANTCREAT, "spool: %s", err);
+        fatalx(busy ? EX_TEMPFAIL : EX_CANTCREAT, "spool: %s", err);
     upload_init(S.sp);
     char bound[300] = "";
     const char *unix_shown = cfg->socket_path;

@@ -21,6 +21,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 #include <zlib.h>
@@ -47,6 +48,7 @@
 
 struct spool {
     char dir[PATH_MAX];
+    int lock_fd;                    /* DIR/lock, flock()ed for our life */
     pthread_mutex_t id_lock;
     pthread_mutex_t pool_lock;      /* uploads and the pool */
     unsigned upload_seq, pool_seq;
@@ -170,10 +172,53 @@ static int remove_tree(const char *dir)
     return rmdir(dir);
 }
 
-spool *spool_open(const char *dir, char *err, size_t errlen)
+/*
+ * Takes the spool for this process: an exclusive flock on DIR/lock, held
+ * until spool_close or exit, with our PID written in the file for the next
+ * one to name. Two daemons on one spool would recover and render the same
+ * jobs into the same tile logs, and a second one's start would empty the
+ * first one's tmp/ under its uploads. Sets *busy when another process
+ * holds it.
+ */
+static int lock_spool(spool *sp, int *busy, char *err, size_t errlen)
+{
+    char p[PATH_MAX + 16], pid[32];
+
+    snprintf(p, sizeof p, "%s/lock", sp->dir);
+    sp->lock_fd = open(p, O_RDWR | O_CREAT | O_CLOEXEC | O_NOFOLLOW, 0640);
+    if (sp->lock_fd < 0) {
+        snprintf(err, errlen, "%s: %s", p, strerror(errno));
+        return -1;
+    }
+    if (flock(sp->lock_fd, LOCK_EX | LOCK_NB) < 0) {
+        int e = errno;
+        if (e == EWOULDBLOCK) {
+            ssize_t n = pread(sp->lock_fd, pid, sizeof pid - 1, 0);
+            pid[n > 0 ? n : 0] = '\0';
+            pid[strcspn(pid, "\n")] = '\0';
+            if (busy)
+                *busy = 1;
+            snprintf(err, errlen, "%s is in use by tesserad PID %s (it holds %s); "
+                     "one spool takes one daemon", sp->dir, pid[0] ? pid : "?", p);
+        } else {
+            snprintf(err, errlen, "%s: cannot lock it: %s", p, strerror(e));
+        }
+        return -1;
+    }
+    int n = snprintf(pid, sizeof pid, "%ld\n", (long)getpid());
+    if (ftruncate(sp->lock_fd, 0) < 0 || pwrite(sp->lock_fd, pid, (size_t)n, 0) != n) {
+        snprintf(err, errlen, "%s: %s", p, strerror(errno));
+        return -1;
+    }
+    return 0;
+}
+
+spool *spool_open(const char *dir, int *busy, char *err, size_t errlen)
 {
     spool *sp = calloc(1, sizeof *sp);
     char p[PATH_MAX + 16];
+    if (busy)
+        *busy = 0;
     if (!sp) {
         snprintf(err, errlen, "out of memory");
         return NULL;
@@ -184,6 +229,7 @@ spool *spool_open(const char *dir, char *err, size_t errlen)
         return NULL;
     }
     snprintf(sp->dir, sizeof sp->dir, "%s", dir);
+    sp->lock_fd = -1;
     pthread_mutex_init(&sp->id_lock, NULL);
     pthread_mutex_init(&sp->pool_lock, NULL);
     snprintf(p, sizeof p, "%s/jobs", dir);
@@ -191,6 +237,8 @@ spool *spool_open(const char *dir, char *err, size_t errlen)
         snprintf(err, errlen, "%s: %s", p, strerror(errno));
         goto fail;
     }
+    if (lock_spool(sp, busy, err, errlen) < 0)
+        goto fail;
     snprintf(p, sizeof p, "%s/tmp", dir);
     remove_tree(p);                 /* uploads cut short by a stop */
     if (mkdir(p, 0750) < 0 && errno != EEXIST) {
@@ -199,6 +247,8 @@ spool *spool_open(const char *dir, char *err, size_t errlen)
     }
     return sp;
 fail:
+    if (sp->lock_fd >= 0)
+        close(sp->lock_fd);
     pthread_mutex_destroy(&sp->id_lock);
     pthread_mutex_destroy(&sp->pool_lock);
     free(sp);
@@ -209,6 +259,8 @@ void spool_close(spool *sp)
 {
     if (!sp)
         return;
+    if (sp->lock_fd >= 0)
+        close(sp->lock_fd);         /* the flock goes with it */
     pthread_mutex_destroy(&sp->id_lock);
     pthread_mutex_destroy(&sp->pool_lock);
     free(sp);

@@ -2,6 +2,8 @@
  * spool.h -- durable storage of jobs and their finished tiles.
  *
  * Layout under the spool folder:
+ *   lock                 flock()ed by the daemon that serves the spool;
+ *                        holds its PID
  *   next-id              the next job id (text), replaced atomically
  *   tmp/                 uploads in progress, and upload files no job needs
  *                        any more kept for reuse (emptied at start)
@@ -51,9 +53,11 @@ typedef struct spool_meta {
 
 typedef struct spool spool;
 
-/* Opens (creating as needed) the spool folder and empties tmp/. Returns
- * NULL with err set when the folder cannot be used. */
-spool *spool_open(const char *dir, char *err, size_t errlen);
+/* Opens (creating as needed) the spool folder, takes its lock (DIR/lock,
+ * for the life of the spool) and empties tmp/. Returns NULL with err set
+ * when the folder cannot be used; *busy (may be NULL) is then 1 when
+ * another process holds the spool. */
+spool *spool_open(const char *dir, int *busy, char *err, size_t errlen);
 void spool_close(spool *sp);
 const char *spool_dir(const spool *sp);
 

@@ -93,6 +93,14 @@ check "a finished job keeps its tiles but not its upload" sh -c \
      [ \$(ls '$D_SPOOL'/jobs/*/tiles | wc -l) -eq 20 ]"
 check "a few upload files wait in the spool for reuse, no more" sh -c \
     "n=\$(ls '$D_SPOOL'/tmp | grep -c '^free-'); [ \$n -ge 1 ] && [ \$n -le 4 ]"
+# a second daemon on the same spool (its own socket and port) is refused,
+# and leaves the first one's spool alone
+touch "$D_SPOOL/tmp/in-flight"
+check_fails "a second daemon on a spool in use: exit 75, names the first's PID" 75 \
+    "is in use by tesserad PID $D_PID" \
+    timeout 20 "$TESSERAD" --listen 127.0.0.1:0 --socket "$T_TMP/second.sock" --spool "$D_SPOOL"
+check "... and empties nothing of the first's" test -e "$D_SPOOL/tmp/in-flight"
+check "... which still serves" "$TESSERA" -q status 1
 stop_daemon
 
 # --- cancel, priorities, list and status (one worker: a clear order) --------

@@ -64,7 +64,7 @@ static void on_job(void *ctx, const spool_meta *m)
 TEST(commit_and_scan)
 {
     char err[512], up[4096];
-    spool *sp = spool_open(dir, err, sizeof err);
+    spool *sp = spool_open(dir, NULL, err, sizeof err);
     CHECK(sp);
     if (!sp)
         return;
@@ -79,7 +79,7 @@ TEST(commit_and_scan)
     spool_close(sp);
 
     /* a new process: the job and the id counter are still there */
-    sp = spool_open(dir, err, sizeof err);
+    sp = spool_open(dir, NULL, err, sizeof err);
     CHECK(sp);
     if (!sp)
         return;
@@ -116,7 +116,7 @@ TEST(commit_and_scan)
 TEST(tiles_survive_and_torn_tail_is_cut)
 {
     char err[512], up[4096], path[600];
-    spool *sp = spool_open(dir, err, sizeof err);
+    spool *sp = spool_open(dir, NULL, err, sizeof err);
     CHECK(sp);
     if (!sp)
         return;
@@ -216,7 +216,7 @@ static int tmp_files(void)
 TEST(upload_files_are_reused)
 {
     char err[512], a[600], b[600], c[600];
-    spool *sp = spool_open(dir, err, sizeof err);
+    spool *sp = spool_open(dir, NULL, err, sizeof err);
     CHECK(sp);
     if (!sp)
         return;
@@ -255,7 +255,7 @@ TEST(upload_files_are_reused)
     spool_close(sp);
 
     /* emptied at the next start */
-    sp = spool_open(dir, err, sizeof err);
+    sp = spool_open(dir, NULL, err, sizeof err);
     CHECK(sp && tmp_files() == 0);
     spool_close(sp);
 }
