@@ -172,6 +172,71 @@ static int remove_tree(const char *dir)
     return rmdir(dir);
 }
 
+/* A job id as the spool writes it (next-id, a folder name): decimal
+ * digits, then at most a newline, 1..2^62. Returns 0 for anything else. */
+static uint64_t parse_id(const char *s)
+{
+    uint64_t v = 0;
+    size_t i = 0;
+
+    for (; s[i] >= '0' && s[i] <= '9'; i++) {
+        if (v > (UINT64_C(1) << 62) / 10)
+            return 0;
+        v = v * 10 + (uint64_t)(s[i] - '0');
+    }
+    if (i == 0 || (s[i] && !(s[i] == '\n' && !s[i + 1])) || v > (UINT64_C(1) << 62))
+        return 0;
+    return v;
+}
+
+/*
+ * Makes next-id agree with the job folders: missing, unreadable, or not
+ * past the highest job id found, it continues after that id (and says
+ * so), so a new job never lands on an existing one's folder. (An id of a
+ * job that expired is not reused either while next-id lives: it only
+ * grows.)
+ */
+static int reconcile_next_id(spool *sp, char *err, size_t errlen)
+{
+    char p[PATH_MAX + 16], buf[32] = "";
+    uint64_t highest = 0, next = 0;
+    DIR *d;
+    struct dirent *e;
+
+    snprintf(p, sizeof p, "%s/jobs", sp->dir);
+    if ((d = opendir(p)) != NULL) {
+        while ((e = readdir(d)) != NULL) {
+            uint64_t id = parse_id(e->d_name);
+            if (id > highest)
+                highest = id;
+        }
+        closedir(d);
+    }
+    snprintf(p, sizeof p, "%s/next-id", sp->dir);
+    FILE *f = fopen(p, "r");
+    if (f) {
+        if (fgets(buf, sizeof buf, f))
+            next = parse_id(buf);
+        fclose(f);
+    }
+    if (next > highest)
+        return 0;
+    buf[strcspn(buf, "\n")] = '\0';
+    if (!f && highest == 0)
+        next = 1;                   /* a new spool */
+    else if (!f)
+        log_warnx("spool: %s is missing; job ids continue after job %" PRIu64,
+                  p, highest);
+    else if (!next)
+        log_warnx("spool: %s holds '%.20s', not a job id; job ids continue "
+                  "after job %" PRIu64, p, buf, highest);
+    else
+        log_warnx("spool: %s says %" PRIu64 ", but job %" PRIu64 " exists; "
+                  "job ids continue after it", p, next, highest);
+    int n = snprintf(buf, sizeof buf, "%" PRIu64 "\n", highest + 1);
+    return replace_file(sp->dir, "next-id", buf, (size_t)n, err, errlen);
+}
+
 /*
  * Takes the spool for this process: an exclusive flock on DIR/lock, held
  * until spool_close or exit, with our PID written in the file for the next
@@ -245,6 +310,8 @@ spool *spool_open(const char *dir, int *busy, char *err, size_t errlen)
         snprintf(err, errlen, "%s: %s", p, strerror(errno));
         goto fail;
     }
+    if (reconcile_next_id(sp, err, errlen) < 0)
+        goto fail;
     return sp;
 fail:
     if (sp->lock_fd >= 0)
@@ -277,11 +344,15 @@ uint64_t spool_next_id(spool *sp, char *err, size_t errlen)
     snprintf(p, sizeof p, "%s/next-id", sp->dir);
     FILE *f = fopen(p, "r");
     if (f) {
+        buf[0] = '\0';
         if (fgets(buf, sizeof buf, f))
-            id = strtoull(buf, NULL, 10);
+            id = parse_id(buf);
         fclose(f);
-        if (id == 0)
-            id = 1;
+        if (id == 0) {              /* spool_open made it good: tampered since */
+            pthread_mutex_unlock(&sp->id_lock);
+            snprintf(err, errlen, "%s: not a job id", p);
+            return 0;
+        }
     }
     int n = snprintf(buf, sizeof buf, "%" PRIu64 "\n", id + 1);
     if (replace_file(sp->dir, "next-id", buf, (size_t)n, err, errlen) < 0)

@@ -102,6 +102,14 @@ check_fails "a second daemon on a spool in use: exit 75, names the first's PID" 
 check "... and empties nothing of the first's" test -e "$D_SPOOL/tmp/in-flight"
 check "... which still serves" "$TESSERA" -q status 1
 stop_daemon
+# a lost next-id: ids continue after the highest job, nothing fails
+rm -f "$D_SPOOL/next-id"
+start_daemon || exit 1
+nid=$("$TESSERA" submit scenes/tiny.json -o "$T_TMP/nid.exr" -q --detach)
+check "next-id lost: the next job is 21 ($nid)" [ "$nid" = 21 ]
+check "... and the log says why" grep -q "next-id is missing; job ids continue after job 20" "$D_LOG"
+check "... and it renders" "$TESSERA" -q wait "$nid"
+stop_daemon
 
 # --- cancel, priorities, list and status (one worker: a clear order) --------
 D_SPOOL=$T_TMP/spool2

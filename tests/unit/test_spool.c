@@ -260,6 +260,72 @@ TEST(upload_files_are_reused)
     spool_close(sp);
 }
 
+/* Writes text (NULL: removes the file) as DIR/next-id. */
+static void set_next_id(const char *text)
+{
+    char p[300];
+    snprintf(p, sizeof p, "%s/next-id", dir);
+    if (!text) {
+        unlink(p);
+        return;
+    }
+    FILE *f = fopen(p, "w");
+    CHECK(f != NULL);
+    if (f) {
+        fputs(text, f);
+        fclose(f);
+    }
+}
+
+/*
+ * next-id agrees with the job folders whatever happened to it: missing,
+ * garbage or behind the highest job, the next id follows that job;
+ * ahead of it (ids of expired jobs), it is kept, so no id comes back.
+ */
+TEST(next_id_reconciled)
+{
+    char err[512], up[4096];
+    spool *sp = spool_open(dir, NULL, err, sizeof err);
+    CHECK(sp);
+    if (!sp)
+        return;
+    spool_meta m;
+    make_meta(&m, spool_next_id(sp, err, sizeof err));
+    CHECK(m.id > 0 && write_upload(sp, up, sizeof up) == 0);
+    CHECK(spool_commit_job(sp, &m, up, err, sizeof err) == 0);
+    uint64_t top = m.id;        /* the highest job folder from here on */
+    spool_close(sp);
+
+    static const char *const bad[] = {NULL, "", "garbage\n", "12abc\n", "-5\n",
+                                      "0\n", "1\n", "99999999999999999999999\n"};
+    for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+        set_next_id(bad[i]);
+        sp = spool_open(dir, NULL, err, sizeof err);
+        CHECK(sp);
+        if (!sp)
+            return;
+        uint64_t id = spool_next_id(sp, err, sizeof err);
+        if (id != top + 1)
+            fprintf(stderr, "next-id '%s': got %llu, expected %llu\n",
+                    bad[i] ? bad[i] : "(missing)", (unsigned long long)id,
+                    (unsigned long long)(top + 1));
+        CHECK(id == top + 1);
+        /* the id is taken: a job folder for it is what makes it the top */
+        make_meta(&m, id);
+        CHECK(write_upload(sp, up, sizeof up) == 0);
+        CHECK(spool_commit_job(sp, &m, up, err, sizeof err) == 0);
+        top = id;
+        spool_close(sp);
+    }
+    /* ahead of every job (the later ones expired): kept as it is */
+    char ahead[32];
+    snprintf(ahead, sizeof ahead, "%llu\n", (unsigned long long)(top + 50));
+    set_next_id(ahead);
+    sp = spool_open(dir, NULL, err, sizeof err);
+    CHECK(sp && spool_next_id(sp, err, sizeof err) == top + 50);
+    spool_close(sp);
+}
+
 int main(void)
 {
     snprintf(dir, sizeof dir, "/tmp/tessera-spool-test.XXXXXX");
@@ -269,6 +335,7 @@ int main(void)
     RUN(commit_and_scan);
     RUN(tiles_survive_and_torn_tail_is_cut);
     RUN(upload_files_are_reused);
+    RUN(next_id_reconciled);
     char cmd[300];
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
     if (system(cmd) != 0)
