@@ -536,7 +536,9 @@ static int open_attachment(scene_upload *s, const char *dir, const char *path,
     }
     a = &s->att[s->natt];
     snprintf(file, sizeof file, "%s%s", dir, f->name);
-    a->fd = open(file, O_RDONLY | O_CLOEXEC);
+    /* O_NONBLOCK: a FIFO named as a mesh would block the open until some
+     * writer came; it is refused below like any file that is not regular */
+    a->fd = open(file, O_RDONLY | O_CLOEXEC | O_NONBLOCK | O_NOCTTY);
     if (a->fd < 0) {
         client_err_set(e, EX_NOINPUT, "%s: objects[%zu].file: cannot read %s: %s",
                        at, f->index, file, strerror(errno));
@@ -546,6 +548,11 @@ static int open_attachment(scene_upload *s, const char *dir, const char *path,
         client_err_set(e, EX_NOINPUT, "%s: objects[%zu].file: cannot read %s: %s",
                        at, f->index, file, S_ISREG(st.st_mode) ? strerror(errno)
                        : "not a regular file");
+        goto fail;
+    }
+    if (fcntl(a->fd, F_SETFL, fcntl(a->fd, F_GETFL) & ~O_NONBLOCK) < 0) {
+        client_err_set(e, EX_NOINPUT, "%s: objects[%zu].file: %s: %s", at, f->index,
+                       file, strerror(errno));
         goto fail;
     }
     if (st.st_size == 0 || (uint64_t)st.st_size > PROTO_MAX_ATTACHMENT_BYTES) {

@@ -113,7 +113,8 @@ typedef struct file_resolver {
 static void *map_file(const char *path, size_t max, size_t *size, char *err,
                       size_t errlen)
 {
-    int fd = open(path, O_RDONLY | O_CLOEXEC);
+    /* O_NONBLOCK: a FIFO would block the open; it is refused just below */
+    int fd = open(path, O_RDONLY | O_CLOEXEC | O_NONBLOCK | O_NOCTTY);
     struct stat st;
     void *p = NULL;
 

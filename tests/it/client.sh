@@ -88,6 +88,15 @@ sed 's/"m\.tmsh"/"gone.tmsh"/' "$T_TMP/m.json" >"$T_TMP/gone.json"
 check_fails "a missing mesh file: 66, with the place" 66 \
     'gone.json:[0-9]+:[0-9]+: objects\[1\]\.file: cannot read .*gone\.tmsh' \
     "$TESSERA" submit "$T_TMP/gone.json" -o "$T_TMP/x.exr"
+# a FIFO named as a mesh: refused at once, not waited on (timeout: a hang
+# fails the check instead of the suite)
+mkfifo "$T_TMP/fifo.tmsh"
+sed 's/"m\.tmsh"/"fifo.tmsh"/' "$T_TMP/m.json" >"$T_TMP/fifo-mesh.json"
+check_fails "a FIFO as a mesh file: refused, not waited on" 66 \
+    'fifo-mesh.json:[0-9]+:[0-9]+: objects\[1\]\.file: cannot read .*fifo\.tmsh: not a regular file' \
+    timeout 20 "$TESSERA" submit "$T_TMP/fifo-mesh.json" -o "$T_TMP/x.exr"
+check_fails "... by tesserad render too" 65 'fifo\.tmsh: not a regular file' \
+    timeout 20 "$TESSERAD" render "$T_TMP/fifo-mesh.json" -o "$T_TMP/x.exr"
 
 # --json: one object per line, accepted first, done last with the output
 "$TESSERA" --json submit scenes/fig3.json -o "$T_TMP/j.exr" --width 160 \
