@@ -952,8 +952,8 @@ int server_run(const config *cfg, server_reload_fn reload)
              unix_shown[0] ? (bound[0] ? ", unix " : "unix ") : "",
              unix_shown, cfg->spool, jc.workers, rt_device_isa());
     /* the one line scripts and tests wait for: where to connect */
-    fprintf(stdout, "tesserad: listening%s%s%s%s\n", bound[0] ? " on " : "", bound,
-            unix_shown[0] ? " and " : "", unix_shown);
+    fprintf(stdout, "tesserad: listening on %s%s%s\n", bound,
+            bound[0] && unix_shown[0] ? " and " : "", unix_shown);
     fflush(stdout);
     notify_ready();
 

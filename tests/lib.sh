@@ -75,6 +75,18 @@ stop_daemon() {
     D_STATUS=$?
 }
 
+# wait_grep PATTERN FILE: until FILE has a line matching PATTERN (grep -E),
+# 20 s at most.
+wait_grep() {
+    _i=0
+    while [ $_i -lt 800 ]; do
+        grep -Eq -- "$1" "$2" 2>/dev/null && return 0
+        sleep 0.025
+        _i=$((_i + 1))
+    done
+    return 1
+}
+
 # wait_log PATTERN COUNT: until the daemon's log has COUNT lines matching
 # PATTERN (grep -E), 20 s at most. Waits for a state, not for a time.
 wait_log() {

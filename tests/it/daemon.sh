@@ -102,6 +102,14 @@ check_fails "a second daemon on a spool in use: exit 75, names the first's PID" 
 check "... and empties nothing of the first's" test -e "$D_SPOOL/tmp/in-flight"
 check "... which still serves" "$TESSERA" -q status 1
 stop_daemon
+# the ready line with one listener only
+timeout 20 "$TESSERAD" --listen "" --socket "$T_TMP/only.sock" --spool "$T_TMP/spool-u" \
+    >"$T_TMP/only.out" 2>/dev/null &
+op=$!
+wait_grep listening "$T_TMP/only.out"
+kill $op 2>/dev/null; wait $op 2>/dev/null
+check "--listen \"\": 'listening on SOCKET'" \
+    grep -qx "tesserad: listening on $T_TMP/only.sock" "$T_TMP/only.out"
 # a lost next-id: ids continue after the highest job, nothing fails
 rm -f "$D_SPOOL/next-id"
 start_daemon || exit 1

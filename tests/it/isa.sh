@@ -127,9 +127,9 @@ if [ "$cpu" != sse4.2 ] && [ "$cpu" != sse2 ]; then
     while [ $n -lt 100 ]; do
         step_queue || break
         n=$((n + 1))
-        k=0
+        k=0     # the tiles taken in the step finish on their own
         while [ "$(jget "$j" tiles_done)" -lt 3 ] && [ $k -lt 20 ]; do
-            sleep 0.025; k=$((k + 1)); done
+            k=$((k + 1)); done
         [ "$(jget "$j" tiles_done)" -ge 3 ] && break
     done
     jst=$(jget "$j" state); jdone=$(jget "$j" tiles_done); jn=$(jget "$j" tiles_total)
