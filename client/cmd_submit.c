@@ -228,7 +228,10 @@ int cmd_submit(const client_opts *o, const net_addr *a)
     }
 
     progress_start(job);
-    stream_init(&st, job, sb.msg.u.submit.flags, sb.msg.tag, out);
+    /* the stream's flags are the SUBMIT's stream bits only: FILES is about
+     * the upload, and ATTACH (a resume after a reconnect) refuses it */
+    stream_init(&st, job, sb.msg.u.submit.flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS),
+                sb.msg.tag, out);
     if (stream_run(&st, &c, a, &e) < 0)
         goto fail;
     rc = stream_result(&st, &e);

@@ -246,6 +246,24 @@ check "it reconnected" grep -q reconnect "$T_TMP/re.err"
 "$TESSERAD" render scenes/fig1.json -o "$T_TMP/re-ref.exr" -q --spp 32 --width 320 --height 180
 check "the resumed image equals the one-shot" "$EXRCHECK" same "$T_TMP/re.exr" "$T_TMP/re-ref.exr"
 
+# the same for a scene with a mesh passed as an open file (FILES, Unix
+# socket): the resume's ATTACH carries the stream bits only. Held, so the
+# job is surely unfinished when the daemon restarts.
+check "the queue is held" hold_queue
+"$TESSERA" --server "$D_SOCK" submit "$T_TMP/m.json" -o "$T_TMP/mre.exr" \
+    2>"$T_TMP/mre.err" &
+cpid=$!
+check "the mesh job is accepted" wait_grep accepted "$T_TMP/mre.err"
+stop_daemon
+start_daemon
+wait $cpid
+mrc=$?
+check "a FILES submit survives a daemon restart (exit $mrc)" [ "$mrc" -eq 0 ]
+check "... resuming with ATTACH, not refused" sh -c \
+    "grep -q reconnect '$T_TMP/mre.err' && ! grep -q 'unknown bits' '$T_TMP/mre.err'"
+"$TESSERAD" render "$T_TMP/m.json" -o "$T_TMP/mre-ref.exr" -q
+check "... and the image equals the one-shot" "$EXRCHECK" same "$T_TMP/mre.exr" "$T_TMP/mre-ref.exr"
+
 # --- the link breaks after the job was accepted, before the client saw
 # ACCEPTED: it reconnects and sends the same SUBMIT (same client token), and
 # the server answers with the existing job instead of making a second one
