@@ -638,11 +638,39 @@ void jobs_submission_free(jobs_submission *s)
     free(s);
 }
 
+/* Writes all n bytes of buf to fd at off, through short writes (a disk
+ * filling up writes part, then fails with the real errno). 0, or -1. */
+static int pwrite_all(int fd, const uint8_t *buf, size_t n, uint64_t off)
+{
+    while (n > 0) {
+        ssize_t w = pwrite(fd, buf, n, (off_t)off);
+        if (w < 0 && errno == EINTR)
+            continue;
+        if (w < 0)
+            return -1;
+        if (w == 0) {
+            errno = ENOSPC;
+            return -1;
+        }
+        buf += w;
+        n -= (size_t)w;
+        off += (uint64_t)w;
+    }
+    return 0;
+}
+
+/* Whether errno from a copy says the spool's side failed, not the file. */
+static int spool_side(int e)
+{
+    return e == ENOSPC || e == EDQUOT || e == EFBIG || e == EROFS || e == EIO;
+}
+
 /* Copies n bytes of in, from its start, to out at off: in the kernel where
  * it can (copy_file_range; a reflink on file systems that share blocks),
- * else through a buffer. 0, or -1 with err. */
+ * else through a buffer. 0, or -1 with err, and *spool_failed set when the
+ * spool's side failed (a full disk), clear when the client's file did. */
 static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
-                   char *err, size_t errlen)
+                   int *spool_failed, char *err, size_t errlen)
 {
     loff_t ioff = 0, ooff = (loff_t)off;
     uint64_t done = 0;
@@ -650,6 +678,7 @@ static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
     size_t cap = 256 * 1024;
     ssize_t k;
 
+    *spool_failed = 0;
     while (done < n) {
         if (!buf) {
             k = copy_file_range(in, &ioff, out, &ooff, (size_t)(n - done), 0);
@@ -667,8 +696,9 @@ static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
         } else {
             k = pread(in, buf, n - done < cap ? (size_t)(n - done) : cap,
                       (off_t)done);
-            if (k > 0 && pwrite(out, buf, (size_t)k, (off_t)(off + done)) != k) {
-                snprintf(err, errlen, "%s: cannot write the spool: %s", name,
+            if (k > 0 && pwrite_all(out, buf, (size_t)k, off + done) < 0) {
+                *spool_failed = 1;
+                snprintf(err, errlen, "%s: the spool cannot take it: %s", name,
                          strerror(errno));
                 break;
             }
@@ -676,8 +706,10 @@ static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
         if (k < 0 && errno == EINTR)
             continue;
         if (k < 0) {
-            snprintf(err, errlen, "%s: cannot copy the file: %s", name,
-                     strerror(errno));
+            /* copy_file_range's errno may be either side's */
+            *spool_failed = !buf && spool_side(errno);
+            snprintf(err, errlen, *spool_failed ? "%s: the spool cannot take it: %s"
+                     : "%s: cannot copy the file: %s", name, strerror(errno));
             break;
         }
         if (k == 0) {
@@ -693,7 +725,8 @@ static int copy_in(int in, int out, uint64_t off, uint64_t n, const char *name,
 
 /* A SUBMIT with FILES: the attachments go into the upload file after the
  * scene JSON, from the client's files. 0, or -1 with *code and err:
- * BAD_REQUEST when a file changed under us, INTERNAL when the spool failed. */
+ * BAD_REQUEST when a file changed under us or cannot be read, INTERNAL when
+ * the spool failed (a full disk: the server's failure, not the client's). */
 static int copy_files(jobs_submission *s, uint16_t *code, char *err, size_t errlen)
 {
     const spool_meta *m = &s->meta;
@@ -706,13 +739,15 @@ static int copy_files(jobs_submission *s, uint16_t *code, char *err, size_t errl
         return -1;
     }
     uint64_t off = m->scene_size;
-    int rc = 0;
+    int rc = 0, spool_failed = 0;
     for (uint32_t i = 0; i < s->nfiles && rc == 0; i++) {
         rc = copy_in(s->files[i], out, off, m->attach_size[i], m->attach_name[i],
-                     err, errlen);
+                     &spool_failed, err, errlen);
         off += m->attach_size[i];
     }
-    if (rc < 0)
+    if (rc < 0 && spool_failed)
+        log_warnx("upload %s: %s", s->upload_path, err);
+    if (rc < 0 && !spool_failed)
         *code = PROTO_E_BAD_REQUEST;
     if (close(out) < 0 && rc == 0) {
         log_warn("upload: %s", s->upload_path);
