@@ -292,6 +292,38 @@ static int recover_isa(spool_meta *m, char *err, size_t errlen)
     return 0;
 }
 
+/*
+ * A finished job whose tile log lost tiles (torn, damaged: the CRCs said
+ * so when it was opened; or deleted) never completes a fetch. With its
+ * upload still in the spool it renders the missing tiles again; without
+ * (an ended job gives it back) it fails, saying why, so that no client
+ * waits for tiles that will never come.
+ */
+static void recover_lost_tiles(job *j)
+{
+    char path[PATH_MAX + 64], err[512];
+    uint32_t have = spool_tiles_count(j->tiles);
+
+    spool_upload_path(J.sp, j->m.id, path, sizeof path);
+    if (access(path, R_OK) == 0) {
+        log_warnx("job %" PRIu64 ": done, but %u of its %u tiles are missing "
+                  "from the spool; rendering them again", j->m.id,
+                  j->ntiles - have, j->ntiles);
+        j->m.state = PROTO_JOB_QUEUED;
+        j->m.finished_ms = 0;
+    } else {
+        log_warnx("job %" PRIu64 ": done, but %u of its %u tiles are missing "
+                  "from the spool and its scene is no longer kept; failed",
+                  j->m.id, j->ntiles - have, j->ntiles);
+        j->m.state = PROTO_JOB_FAILED;
+        snprintf(j->m.message, sizeof j->m.message, "%u of %u tiles were lost "
+                 "from the spool (a damaged tile log); submit the scene again",
+                 j->ntiles - have, j->ntiles);
+    }
+    if (spool_write_meta(J.sp, &j->m, err, sizeof err) < 0)
+        log_warnx("job %" PRIu64 ": %s", j->m.id, err);
+}
+
 static void recover_one(void *ctx, const spool_meta *sm)
 {
     char err[512];
@@ -308,6 +340,8 @@ static void recover_one(void *ctx, const spool_meta *sm)
     }
     if (j->m.state == PROTO_JOB_RUNNING)
         j->m.state = PROTO_JOB_QUEUED;      /* runs again, missing tiles only */
+    if (j->m.state == PROTO_JOB_DONE && spool_tiles_count(j->tiles) < j->ntiles)
+        recover_lost_tiles(j);
     insert(j);
     (*n)++;
     log_info("job %" PRIu64 " recovered: %s, %u of %u tiles in the spool",
@@ -888,8 +922,11 @@ static void intake_one(jobs_submission *s)
     }
     job *j = job_new(m, err, sizeof err);
     if (!j) {
-        /* durable but not loadable now: it comes back at the next start */
-        log_warnx("job %" PRIu64 ": %s", m->id, err);
+        /* durable but not loadable now: taken back out of the spool, so
+         * that the INTERNAL the client gets stays true after a restart */
+        log_warnx("job %" PRIu64 ": %s; removed from the spool again", m->id, err);
+        if (spool_remove_job(J.sp, m->id) < 0)
+            log_warn("job %" PRIu64 ": cannot remove its folder", m->id);
         rt_scene_free(built);
         reject(s, PROTO_E_INTERNAL, err);
         return;

@@ -118,6 +118,25 @@ check "next-id lost: the next job is 21 ($nid)" [ "$nid" = 21 ]
 check "... and the log says why" grep -q "next-id is missing; job ids continue after job 20" "$D_LOG"
 check "... and it renders" "$TESSERA" -q wait "$nid"
 stop_daemon
+# a finished job's tile log damaged (a flipped byte) or deleted while the
+# daemon was down: the job says so and fails, no fetch waits for ever
+python3 -c "
+import sys
+p = sys.argv[1]
+b = bytearray(open(p, 'rb').read())
+b[40] ^= 0xff
+open(p, 'wb').write(b)" "$D_SPOOL/jobs/3/tiles"
+rm -f "$D_SPOOL/jobs/4/tiles"
+start_daemon || exit 1
+for dj in 3 4; do
+    dst=$(jget "$dj" state)
+    check "job $dj with a damaged tile log: failed ($dst)" [ "$dst" = failed ]
+    check_fails "job $dj: fetch ends at once, saying why" 1 "tiles were lost from the spool" \
+        timeout 20 "$TESSERA" fetch "$dj" -o "$T_TMP/dj$dj.exr"
+done
+check "the log says what was lost" grep -Eq "job 4: done, but [0-9]+ of its [0-9]+ tiles are missing" "$D_LOG"
+check "an intact job still fetches" "$TESSERA" -q fetch 5 -o "$T_TMP/dj5.exr"
+stop_daemon
 
 # --- cancel, priorities, list and status (one worker: a clear order) --------
 D_SPOOL=$T_TMP/spool2
