@@ -246,22 +246,6 @@ static int parse_states(const char *s, uint32_t *mask)
     return 0;
 }
 
-/* A label the protocol carries: a line of at most 256 bytes of UTF-8. */
-static int label_ok(const char *s)
-{
-    size_t n = strlen(s), i = 0;
-
-    if (n > PROTO_MAX_LABEL)
-        return 0;
-    while (i < n) {
-        size_t k = client_utf8_seq((const unsigned char *)s + i, n - i);
-        if (k == 0 || (unsigned char)s[i] < 0x20 || s[i] == 0x7f)
-            return 0;
-        i += k;
-    }
-    return 1;
-}
-
 /* Applies one option with its argument (NULL when it takes none). */
 static int apply(client_opts *o, const option_def *d, const char *arg,
                  const char **server, int *want_help, int *want_version)
@@ -294,12 +278,14 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_FLOAT:   o->pixel_type = PROTO_PIXEL_FLOAT; break;
     case O_HALF:    o->pixel_type = PROTO_PIXEL_HALF; break;
     case O_DETACH:  o->detach = 1; break;
-    case O_LABEL:
-        if (!label_ok(arg))
-            return usage_error("%s: expected a line of at most 256 bytes of "
-                               "UTF-8 without control characters", flag);
+    case O_LABEL: {
+        const char *why = proto_label_problem(arg);
+        if (why)
+            return usage_error("%s: %s (a label is a line of at most 256 bytes "
+                               "of UTF-8)", flag, why);
         o->label = arg;
         break;
+    }
     case O_COMPRESSION: {
         int c = exrio_compression_parse(arg);
         if (c < 0 || c > PROTO_COMPRESS_MAX)

@@ -501,6 +501,31 @@ static const char *path_problem(const uint8_t *s, size_t n, size_t *at)
     return NULL;
 }
 
+/*
+ * 1 if the valid UTF-8 sequence s[0..len) is a code point that changes how
+ * a terminal shows what follows it: a C1 control (U+009B is CSI on many
+ * terminals), a bidirectional formatting character (U+202E turns the rest
+ * of a line around, so one user's label could disguise another's job in
+ * `tessera list`), or a line or paragraph separator. No string of the
+ * protocol may hold one, whatever its kind: they reach other users'
+ * terminals and the log.
+ */
+static int display_control(const uint8_t *s, size_t len)
+{
+    uint32_t cp;
+
+    if (len == 2)
+        cp = ((uint32_t)(s[0] & 0x1f) << 6) | (s[1] & 0x3f);
+    else if (len == 3)
+        cp = ((uint32_t)(s[0] & 0x0f) << 12) | ((uint32_t)(s[1] & 0x3f) << 6) |
+             (s[2] & 0x3f);
+    else
+        return 0;
+    return (cp >= 0x80 && cp <= 0x9f) || cp == 0x061c || cp == 0x200e ||
+           cp == 0x200f || (cp >= 0x2028 && cp <= 0x202e) ||
+           (cp >= 0x2066 && cp <= 0x2069);
+}
+
 /* Returns NULL if s[0..n) is acceptable for kind, else why not. */
 static const char *str_problem(const uint8_t *s, size_t n, enum str_kind kind,
                                size_t *at)
@@ -554,6 +579,10 @@ static const char *str_problem(const uint8_t *s, size_t n, enum str_kind kind,
             if (cb < (k == 1 ? lo : 0x80) || cb > (k == 1 ? hi : 0xbf))
                 return "is not valid UTF-8";
         }
+        if (display_control(s + i, len))
+            return "contains a C1 control or a bidirectional or line-breaking "
+                   "formatting character (U+0080-U+009F, U+061C, U+200E, U+200F, "
+                   "U+2028-U+202E, U+2066-U+2069)";
         i += len;
     }
     return kind == STR_PATH ? path_problem(s, n, at) : NULL;
@@ -1197,6 +1226,14 @@ uint32_t proto_tiles_across(uint32_t size, uint32_t tile)
 size_t proto_bitmap_bytes(uint32_t ntiles)
 {
     return ((size_t)ntiles + 7) / 8;
+}
+
+const char *proto_label_problem(const char *s)
+{
+    size_t n = strlen(s), at;
+    if (n > PROTO_MAX_LABEL)
+        return "is longer than 256 bytes";
+    return str_problem((const uint8_t *)s, n, STR_LINE, &at);
 }
 
 int proto_bitmap_get(const uint8_t *bm, size_t len, uint32_t i)

@@ -198,6 +198,11 @@ int proto_type_from_client(uint16_t type);
 
 /* Names for logs and the client ("BAD_SCENE", "running"); never NULL. */
 const char *proto_error_name(uint16_t code);
+
+/* Why s cannot be a label (a line string of PROTOCOL.md section 3, at
+ * most PROTO_MAX_LABEL bytes), or NULL when it can. For clients, to refuse
+ * a bad --label before they connect. */
+const char *proto_label_problem(const char *s);
 const char *proto_state_name(uint8_t state);
 
 /* --- messages ------------------------------------------------------ */

@@ -955,6 +955,14 @@ def submit_malformed(ctx):
          submit_msg(EMPTY_SCENE)[:46] + pc.enc_str('a\nb', None) +
          submit_msg(EMPTY_SCENE)[46 + 2 + len('abuse'):],
          ['BAD_FRAME']),
+        ('label with U+202E (right-to-left override)',
+         submit_msg(EMPTY_SCENE)[:46] + pc.enc_str('gnp.\u202eexe', None) +
+         submit_msg(EMPTY_SCENE)[46 + 2 + len('abuse'):],
+         ['BAD_FRAME']),
+        ('label with U+009B (CSI)',
+         submit_msg(EMPTY_SCENE)[:46] + pc.enc_str('a\u009b2Jb', None) +
+         submit_msg(EMPTY_SCENE)[46 + 2 + len('abuse'):],
+         ['BAD_FRAME']),
     ]
     for what, p, codes in tests:
         c = hello_conn()

@@ -112,6 +112,10 @@ assert ev[-1]['event'] == 'done' and ev[-1]['output'] == '$T_TMP/j.exr', ev[-1]
 "
 
 # --- bad input ---------------------------------------------------------------
+rlo=$(printf 'gnp.\342\200\256exe')
+check_fails "a label with U+202E: refused before connecting" 64 \
+    "--label: contains a C1 control or a bidirectional" \
+    "$TESSERA" --server 127.0.0.1:1 submit scenes/tiny.json -o "$T_TMP/x.exr" --label "$rlo"
 printf '{"camera": {"position": [0,-5,1], "look_at": [0,0,0]},\n "objects": [{"type": "sphere", "radius": -1}]}\n' >"$T_TMP/bad.json"
 check_fails "bad scene: 65 with file:line:col and the JSON path" 65 \
     'bad\.json:2:[0-9]+: objects\[0\]\.radius: expected a number > 0' \

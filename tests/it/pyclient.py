@@ -132,6 +132,12 @@ def check_str(text_bytes, kind, limit, field):
                                    (kind == 'text' and b in (0x09, 0x0a))):
             raise ProtocolError('%s: forbidden byte 0x%02x at byte %d'
                                 % (field, b, i))
+    for i, ch in enumerate(text):
+        cp = ord(ch)
+        if (0x80 <= cp <= 0x9f or cp in (0x061c, 0x200e, 0x200f) or
+                0x2028 <= cp <= 0x202e or 0x2066 <= cp <= 0x2069):
+            raise ProtocolError('%s: display control U+%04X at character %d'
+                                % (field, cp, i))
     if kind == 'name' and ('/' in text or '\\' in text or
                            text in ('.', '..')):
         raise ProtocolError('%s: not a valid name: %r' % (field, text))

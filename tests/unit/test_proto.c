@@ -887,6 +887,37 @@ TEST(value_checks)
     sample(PROTO_SUBMIT, &m);
     m.u.submit.label = proto_str_from("bell\a");
     expect_refused(&m, PROTO_E_BAD_REQUEST, "control character");
+    /* display controls, from the code points PROTOCOL.md section 3 lists,
+     * UTF-8 encoded by hand; their neighbours pass */
+    static const char *const shown_wrong[] = {
+        "a\xc2\x80z", "a\xc2\x9b[2Jz", "a\xc2\x9fz",         /* C1 */
+        "a\xd8\x9cz",                                         /* U+061C */
+        "a\xe2\x80\x8ez", "a\xe2\x80\x8fz",                     /* U+200E/F */
+        "a\xe2\x80\xa8z", "a\xe2\x80\xa9z",                     /* U+2028/9 */
+        "a\xe2\x80\xaaz", "gnp.\xe2\x80\xae" "exe",                 /* U+202A, U+202E */
+        "a\xe2\x81\xa6z", "a\xe2\x81\xa9z",                     /* U+2066, U+2069 */
+    };
+    for (size_t i = 0; i < sizeof shown_wrong / sizeof shown_wrong[0]; i++) {
+        sample(PROTO_SUBMIT, &m);
+        m.u.submit.label = proto_str_from(shown_wrong[i]);
+        expect_refused(&m, PROTO_E_BAD_REQUEST, shown_wrong[i]);
+    }
+    static const char *const shown_right[] = {
+        "caf\xc3\xa9", "a\xc2\xa0z",                   /* U+00E9, U+00A0 (after C1) */
+        "a\xd8\x9bz", "a\xe2\x80\x8dz",                 /* U+061B, U+200D (ZWJ) */
+        "a\xe2\x80\xafz", "a\xe2\x81\xa5z", "a\xe2\x81\xaaz", /* U+202F, U+2065, U+206A */
+    };
+    for (size_t i = 0; i < sizeof shown_right / sizeof shown_right[0]; i++) {
+        proto_buf b;
+        proto_err err;
+        sample(PROTO_SUBMIT, &m);
+        m.u.submit.label = proto_str_from(shown_right[i]);
+        proto_buf_init(&b, 0);
+        if (proto_encode(&b, &m, &err) != 0)
+            fprintf(stderr, "  refused %s: %s\n", shown_right[i], err.msg);
+        CHECK(proto_encode(&b, &m, &err) == 0);
+        proto_buf_free(&b);
+    }
     sample(PROTO_SUBMIT, &m);
     m.u.submit.label = proto_str_from("bad \xc0\xaf utf8");     /* overlong */
     expect_refused(&m, PROTO_E_BAD_REQUEST, "overlong UTF-8");
