@@ -394,6 +394,14 @@ static void conn_input(conn *c)
             c->closing = 1;
             break;
         }
+        /* judged on the header, before a byte of its payload is buffered:
+         * a peer that has not said HELLO gets no room for a bigger frame */
+        if (c->state == C_HANDSHAKE && h.type != PROTO_HELLO) {
+            conn_send_error(c, h.tag, 0, PROTO_E_SEQUENCE, "the first message must "
+                       "be HELLO");
+            c->closing = 1;
+            break;
+        }
         size_t need = PROTO_HEADER_SIZE + h.len;
         if (c->rlen - pos < need) {
             if (need > c->rcap) {

@@ -556,6 +556,13 @@ def frames_before_hello(ctx):
         c = conn()
         c.send(t, 2, p)
         expect_error(c, 'SEQUENCE', 1, '%s before HELLO' % pc.TYPE_NAMES[t])
+    # only a header announcing a big payload, before HELLO: refused on the
+    # header, without waiting for (or making room for) the payload
+    for t, n in ((DATA, 1 << 20), (SUBMIT, 17000), (ATTACH, 500000)):
+        c = conn()
+        c.send_raw(frame(t, 3, b'', length=n))
+        expect_error(c, 'SEQUENCE', 1, '%s header of %d bytes before HELLO'
+                     % (pc.TYPE_NAMES[t], n))
 
 
 @case
