@@ -34,6 +34,9 @@ typedef struct key {
 
 #define OFF(f) offsetof(config, f)
 #define SZ(f) sizeof(((config *)0)->f)
+/* a default that proto/limits.h owns, as the table's text */
+#define DEF_(x) #x
+#define DEF(x) DEF_(x)
 
 static const key keys[] = {
     {"listen", K_STR, OFF(listen), SZ(listen), 0, 0, "127.0.0.1:7411",
@@ -46,19 +49,24 @@ static const key keys[] = {
      "N", "render worker threads (0: one per core)"},
     {"retention", K_INT, OFF(retention), 0, 0, 365 * 86400, "86400",
      "SECONDS", "how long finished jobs stay fetchable"},
-    {"max_connections", K_INT, OFF(max_connections), 0, 1, 4096, "256",
+    {"max_connections", K_INT, OFF(max_connections), 0, 1, 4096,
+     DEF(PROTO_MAX_CONNECTIONS),
      "N", "open client connections at most"},
     {"max_jobs", K_INT, OFF(max_jobs), 0, 1, 100000, "1000",
      "N", "queued and running jobs at most"},
-    {"max_jobs_per_owner", K_INT, OFF(max_jobs_per_owner), 0, 1, 100000, "64",
+    {"max_jobs_per_owner", K_INT, OFF(max_jobs_per_owner), 0, 1, 100000,
+     DEF(PROTO_MAX_JOBS_PER_OWNER),
      "N", "queued and running jobs of one owner at most"},
-    {"handshake_timeout", K_INT, OFF(handshake_timeout), 0, 1, 3600, "10",
+    {"handshake_timeout", K_INT, OFF(handshake_timeout), 0, 1, 3600,
+     DEF(PROTO_HANDSHAKE_TIMEOUT_S),
      "SECONDS", "time a new connection has to say HELLO"},
-    {"idle_timeout", K_INT, OFF(idle_timeout), 0, 1, 86400, "300",
+    {"idle_timeout", K_INT, OFF(idle_timeout), 0, 1, 86400,
+     DEF(PROTO_IDLE_TIMEOUT_S),
      "SECONDS", "silence after which an idle connection is closed"},
     {"log_level", K_LOGLEVEL, OFF(log_level), 0, 0, 0, "info",
      "LEVEL", "error, warn, info or debug"},
-    /* "64": PROTO_DEFAULT_TILE, checked in config_defaults */
+    /* "64": PROTO_DEFAULT_TILE (an unsigned literal, so not DEF()),
+     * checked in config_defaults */
     {"tile", K_INT, OFF(tile), 0, RT_MIN_TILE, RT_MAX_TILE, "64",
      "N", "default tile side in pixels"},
     {"modbus", K_STR, OFF(modbus), SZ(modbus), 0, 0, "",

@@ -100,6 +100,9 @@
 #define PROTO_MAX_LIST_JOBS     4096u
 
 /* --- daemon resources ---------------------------------------------- */
+/* PROTO_MAX_CONNECTIONS, PROTO_MAX_JOBS_PER_OWNER and the two timeouts are
+ * the defaults of tesserad's config keys of those names (daemon/config.c
+ * takes them from here; an admin may change them). */
 
 /* Open connections: each may hold a 1 MiB receive buffer and an output
  * buffer; 256 keeps the worst case well under a GiB. */
