@@ -184,7 +184,7 @@ static void lane_set(struct RTCRay16 *r, int k, vec3 o, vec3 d, float tfar)
 
 /*
  * Fills lanes m..PK-1 of a packet with rays that are off in every way
- * Embree may look at them, and returns the valid mask of lanes 0..m-1.
+ * Embree may look at them, and valid[] with the mask of lanes 0..m-1.
  * Only AVX-512 has native 16-wide kernels; on every narrower ISA
  * rtcIntersect16 and rtcOccluded16 hand the packet to Embree's ray-stream
  * code, which ignores the valid mask and takes a lane as live when its
