@@ -378,25 +378,26 @@ static void halves_scalar(const float *src, uint16_t *dst, size_t n)
 static void (*_Atomic halves)(const float *, uint16_t *, size_t);
 static pthread_once_t halves_once = PTHREAD_ONCE_INIT;
 
-/* The wide path where the CPU has it, unless TESSERA_EXRIO_NARROW is set
- * to anything but "0" or exrio_set_narrow(1) was called. */
+/* The converter to use: the wide one where the CPU has it, unless narrow. */
+static void (*halves_for(int narrow))(const float *, uint16_t *, size_t)
+{
+    __builtin_cpu_init();
+    return !narrow && __builtin_cpu_supports("avx") && __builtin_cpu_supports("f16c")
+           ? halves_f16c : halves_scalar;
+}
+
+/* At the first encode: the wide path unless TESSERA_EXRIO_NARROW is set to
+ * anything but "0", or exrio_set_narrow chose already. */
 static void halves_pick(void)
 {
     const char *env = getenv("TESSERA_EXRIO_NARROW");
-    int narrow = env && *env && strcmp(env, "0") != 0;
-    __builtin_cpu_init();
     if (!atomic_load(&halves))
-        atomic_store(&halves, !narrow && __builtin_cpu_supports("avx") &&
-                              __builtin_cpu_supports("f16c")
-                              ? halves_f16c : halves_scalar);
+        atomic_store(&halves, halves_for(env && *env && strcmp(env, "0") != 0));
 }
 
 void exrio_set_narrow(int on)
 {
-    __builtin_cpu_init();
-    atomic_store(&halves, !on && __builtin_cpu_supports("avx") &&
-                          __builtin_cpu_supports("f16c")
-                          ? halves_f16c : halves_scalar);
+    atomic_store(&halves, halves_for(on));
 }
 
 const char *exrio_half_path(void)
