@@ -117,6 +117,14 @@ static int set_value(config *c, const key *k, const char *v, char *err,
         *(int *)p = (int)x;
         return 0;
     }
+    case K_EMBREE: {            /* a string the renderer checks first */
+        rt_error e;
+        if (rt_device_check(v, &e) < 0) {
+            snprintf(err, errlen, "%s: %s", k->name, e.msg);
+            return -1;
+        }
+    }
+        /* fall through */
     case K_STR:
         if (strlen(v) >= k->size) {
             snprintf(err, errlen, "%s: longer than %zu bytes", k->name, k->size - 1);
@@ -124,17 +132,6 @@ static int set_value(config *c, const key *k, const char *v, char *err,
         }
         memcpy(p, v, strlen(v) + 1);
         return 0;
-    case K_EMBREE: {
-        rt_error e;
-        if (rt_device_check(v, &e) < 0) {
-            snprintf(err, errlen, "%s: %s", k->name, e.msg);
-            return -1;
-        }
-        if (strlen(v) >= k->size)   /* rt_device_check bounds it too */
-            return -1;
-        memcpy(p, v, strlen(v) + 1);
-        return 0;
-    }
     case K_LOGLEVEL: {
         int lv = log_level_parse(v);
         if (lv < 0) {
