@@ -15,6 +15,7 @@
  */
 #define _GNU_SOURCE     /* accept4, struct ucred */
 #include <arpa/inet.h>
+#include <assert.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <inttypes.h>
@@ -337,12 +338,7 @@ static void on_frame(conn *c, const proto_msg *m)
 {
     switch (c->state) {
     case C_HANDSHAKE:
-        if (m->type != PROTO_HELLO) {
-            conn_send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "the first message must "
-                       "be HELLO");
-            c->closing = 1;
-            return;
-        }
+        assert(m->type == PROTO_HELLO);     /* conn_input refused the rest */
         on_hello(c, m);
         return;
     case C_UPLOAD:
