@@ -297,9 +297,9 @@ static int recover_isa(spool_meta *m, char *err, size_t errlen)
  * so when it was opened; or deleted) never completes a fetch. With its
  * upload still in the spool it renders the missing tiles again; without
  * (an ended job gives it back) it fails, saying why, so that no client
- * waits for tiles that will never come.
+ * waits for tiles that will never come. Returns 1 when it queued the job.
  */
-static void recover_lost_tiles(job *j)
+static int recover_lost_tiles(job *j)
 {
     char path[PATH_MAX + 64], err[512];
     uint32_t have = spool_tiles_count(j->tiles);
@@ -322,6 +322,7 @@ static void recover_lost_tiles(job *j)
     }
     if (spool_write_meta(J.sp, &j->m, err, sizeof err) < 0)
         log_warnx("job %" PRIu64 ": %s", j->m.id, err);
+    return j->m.state == PROTO_JOB_QUEUED;
 }
 
 static void recover_one(void *ctx, const spool_meta *sm)
@@ -340,8 +341,17 @@ static void recover_one(void *ctx, const spool_meta *sm)
     }
     if (j->m.state == PROTO_JOB_RUNNING)
         j->m.state = PROTO_JOB_QUEUED;      /* runs again, missing tiles only */
-    if (j->m.state == PROTO_JOB_DONE && spool_tiles_count(j->tiles) < j->ntiles)
-        recover_lost_tiles(j);
+    if (j->m.state == PROTO_JOB_DONE && spool_tiles_count(j->tiles) < j->ntiles &&
+        recover_lost_tiles(j) && strcmp(j->m.isa, rt_device_isa()) != 0) {
+        /* queued again at another ISA: its other tiles go too, the rule
+         * for unfinished jobs (recover_isa) */
+        mm = j->m;
+        job_free(j);
+        if (recover_isa(m, err, sizeof err) < 0 || !(j = job_new(m, err, sizeof err))) {
+            log_warnx("spool: job %" PRIu64 ": %s; left alone", m->id, err);
+            return;
+        }
+    }
     insert(j);
     (*n)++;
     log_info("job %" PRIu64 " recovered: %s, %u of %u tiles in the spool",

@@ -149,5 +149,36 @@ if [ "$cpu" != sse4.2 ] && [ "$cpu" != sse2 ]; then
     check "the image is the one-shot's, bit for bit" sh -c \
         "'$TESSERA' fetch $j -o '$T_TMP/hf.exr' -q && '$EXRCHECK' same '$T_TMP/hf.exr' '$T_TMP/h-ref.exr'"
     stop_daemon
+
+    # a finished job that lost tiles and still has its scene, recovered at
+    # another ISA: it renders all its tiles again, not just the lost ones
+    start_daemon --threads 1 || exit 1
+    check "the queue is held" hold_queue
+    k=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 --tile 32 \
+        -o "$T_TMP/k.exr" -q --detach)
+    cp "$D_SPOOL/jobs/$k/upload" "$T_TMP/k.upload"
+    check "the queue is released" release_queue
+    check "the job finishes at $cpu" "$TESSERA" -q wait "$k"
+    stop_daemon
+    cp "$T_TMP/k.upload" "$D_SPOOL/jobs/$k/upload"     # as if never given back
+    python3 -c "
+import sys
+p = sys.argv[1]
+b = bytearray(open(p, 'rb').read())
+b[len(b) // 2] ^= 0xff
+open(p, 'wb').write(b)" "$D_SPOOL/jobs/$k/tiles"
+    mark=$(wc -l <"$D_LOG")
+    start_daemon --threads 1 --embree-config isa=sse4.2 || exit 1
+    check "... lost tiles and another ISA: it renders again" "$TESSERA" -q wait "$k"
+    kn=$(jget "$k" tiles_total)
+    again=$(tail -n +$((mark + 1)) "$D_LOG" | grep -c "job $k: tile [0-9]* rendered")
+    check "... all $kn of its tiles, not just the lost ones ($again)" [ "$again" -eq "$kn" ]
+    check "... and says why" sh -c "tail -n +$((mark + 1)) '$D_LOG' |
+        grep -q 'job $k: its tiles were rendered at $cpu, this daemon runs sse4.2'"
+    "$TESSERAD" render scenes/fig3.json --width 160 --height 90 --tile 32 \
+        -o "$T_TMP/k-ref.exr" -q --embree-config isa=sse4.2
+    check "... the image is sse4.2's" sh -c \
+        "'$TESSERA' fetch $k -o '$T_TMP/kf.exr' -q && '$EXRCHECK' same '$T_TMP/kf.exr' '$T_TMP/k-ref.exr'"
+    stop_daemon
 fi
 finish isa
