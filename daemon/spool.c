@@ -214,6 +214,7 @@ static int reconcile_next_id(spool *sp, char *err, size_t errlen)
     }
     snprintf(p, sizeof p, "%s/next-id", sp->dir);
     FILE *f = fopen(p, "r");
+    int have = f != NULL;
     if (f) {
         if (fgets(buf, sizeof buf, f))
             next = parse_id(buf);
@@ -222,15 +223,14 @@ static int reconcile_next_id(spool *sp, char *err, size_t errlen)
     if (next > highest)
         return 0;
     buf[strcspn(buf, "\n")] = '\0';
-    if (!f && highest == 0)
-        next = 1;                   /* a new spool */
-    else if (!f)
+    /* a new spool (no next-id, no job) starts at 1 quietly */
+    if (!have && highest > 0)
         log_warnx("spool: %s is missing; job ids continue after job %" PRIu64,
                   p, highest);
-    else if (!next)
+    else if (have && !next)
         log_warnx("spool: %s holds '%.20s', not a job id; job ids continue "
                   "after job %" PRIu64, p, buf, highest);
-    else
+    else if (have)
         log_warnx("spool: %s says %" PRIu64 ", but job %" PRIu64 " exists; "
                   "job ids continue after it", p, next, highest);
     int n = snprintf(buf, sizeof buf, "%" PRIu64 "\n", highest + 1);

@@ -52,6 +52,17 @@ static int write_upload(spool *sp, char *path, size_t len)
     return rc;
 }
 
+/* Commits a job with id to sp, as intake does. 0, or -1. */
+static int commit_one(spool *sp, uint64_t id)
+{
+    char err[512], up[4096];
+    spool_meta m;
+    make_meta(&m, id);
+    if (id == 0 || write_upload(sp, up, sizeof up) < 0)
+        return -1;
+    return spool_commit_job(sp, &m, up, err, sizeof err);
+}
+
 static int nseen;
 static spool_meta seen;
 
@@ -284,16 +295,13 @@ static void set_next_id(const char *text)
  */
 TEST(next_id_reconciled)
 {
-    char err[512], up[4096];
+    char err[512];
     spool *sp = spool_open(dir, NULL, err, sizeof err);
     CHECK(sp);
     if (!sp)
         return;
-    spool_meta m;
-    make_meta(&m, spool_next_id(sp, err, sizeof err));
-    CHECK(m.id > 0 && write_upload(sp, up, sizeof up) == 0);
-    CHECK(spool_commit_job(sp, &m, up, err, sizeof err) == 0);
-    uint64_t top = m.id;        /* the highest job folder from here on */
+    uint64_t top = spool_next_id(sp, err, sizeof err);  /* the highest folder */
+    CHECK(commit_one(sp, top) == 0);
     spool_close(sp);
 
     static const char *const bad[] = {NULL, "", "garbage\n", "12abc\n", "-5\n",
@@ -311,9 +319,7 @@ TEST(next_id_reconciled)
                     (unsigned long long)(top + 1));
         CHECK(id == top + 1);
         /* the id is taken: a job folder for it is what makes it the top */
-        make_meta(&m, id);
-        CHECK(write_upload(sp, up, sizeof up) == 0);
-        CHECK(spool_commit_job(sp, &m, up, err, sizeof err) == 0);
+        CHECK(commit_one(sp, id) == 0);
         top = id;
         spool_close(sp);
     }
