@@ -286,8 +286,7 @@ static int recover_isa(spool_meta *m, char *err, size_t errlen)
                      "daemon runs %s: rendering them all again", m->id, m->isa, isa);
         }
         snprintf(m->isa, sizeof m->isa, "%s", isa);
-        m->rays = 0;
-        return spool_write_meta(J.sp, m, err, errlen);
+        return spool_write_meta(J.sp, m, err, errlen);   /* rays: job_new sums the log */
     }
     return 0;
 }
