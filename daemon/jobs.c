@@ -1034,7 +1034,7 @@ int jobs_may_queue(const char *owner, proto_err *err)
         return -1;
     }
     if ((int)mine >= max_mine) {
-        proto_err_set(err, PROTO_E_BUSY, "%s already has %d jobs queued or "
+        proto_err_set(err, PROTO_E_LIMIT, "%s already has %d jobs queued or "
                       "running, the limit", owner, max_mine);
         return -1;
     }

@@ -123,6 +123,7 @@ static const char *const error_names[PROTO_E_MAX + 1] = {
     "NONE", "BAD_FRAME", "VERSION", "TOO_LARGE", "UNKNOWN_TYPE",
     "SEQUENCE", "BAD_REQUEST", "BAD_SCENE", "NO_SUCH_JOB", "BUSY",
     "INTERNAL", "AUTH", "PERMISSION", "JOB_STATE", "TIMEOUT", "SHUTDOWN",
+    "LIMIT",
 };
 
 const char *proto_error_name(uint16_t code)

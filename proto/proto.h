@@ -82,9 +82,12 @@ enum proto_errcode {
     PROTO_E_PERMISSION      = 12,   /* the job belongs to someone else */
     PROTO_E_JOB_STATE       = 13,   /* not possible in the job's state */
     PROTO_E_TIMEOUT         = 14,
-    PROTO_E_SHUTDOWN        = 15    /* the daemon is stopping */
+    PROTO_E_SHUTDOWN        = 15,   /* the daemon is stopping */
+    PROTO_E_LIMIT           = 16    /* a limit on the requester's own jobs
+                                     * or on this job's work: retrying the
+                                     * same request will not help */
 };
-#define PROTO_E_MAX 15
+#define PROTO_E_MAX 16
 
 /* Job states (STATUS, LIST, PROGRESS, END, OK). */
 enum proto_state {
