@@ -44,8 +44,8 @@ RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
               render/trace.c render/camera.c render/sphere.c
 EXRIO_SRC  := render/exrio.c render/exrrle.c render/preview.c render/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
-              daemon/spool.c daemon/jobs.c daemon/server.c daemon/stream.c \
-              daemon/upload.c \
+              daemon/spool.c daemon/jobs.c daemon/server.c daemon/request.c \
+              daemon/conn.c daemon/stream.c daemon/upload.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := client/client.c client/cmd_fetch.c client/cmd_jobs.c \

@@ -18,6 +18,9 @@ typedef struct config {
     int threads;                /* render workers; 0 = one per core */
     int retention;              /* seconds finished jobs stay fetchable */
     int max_connections;
+    int max_connections_per_owner;
+    int connection_reserve;     /* of max_connections, for owners of jobs */
+    int output_budget_mib;      /* pending output of all connections */
     int max_jobs;               /* queued + running, whole daemon */
     int max_jobs_per_owner;     /* queued + running, one owner */
     int handshake_timeout;      /* seconds */

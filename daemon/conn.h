@@ -1,13 +1,18 @@
 /*
- * conn.h -- a client connection of the event loop, shared by server.c
- * (which owns connections, their input and their requests), upload.c
- * (submissions) and stream.c (which streams jobs into their output). Internal to daemon/; everything
- * here runs on the event loop's thread.
+ * conn.h -- a client connection (conn.c): its state, its input buffer, its
+ * bounded output queue, and the table of every open connection.
+ *
+ * The daemon's network files depend on one another in one direction:
+ * server.c (the event loop) -> request.c (frames and requests) ->
+ * upload.c (submissions) -> stream.c (jobs streamed) -> conn.c. Nothing
+ * here calls up. Internal to
+ * daemon/; everything here runs on the event loop's thread.
  */
 #ifndef TESSERA_CONN_H
 #define TESSERA_CONN_H
 
 #include <stdint.h>
+#include <sys/types.h>
 
 #include "daemon/jobs.h"
 #include "daemon/spool.h"
@@ -39,7 +44,7 @@ typedef struct conn {
     uint8_t *rbuf;
     size_t rlen, rcap;
     proto_buf out;
-    int want_out;               /* EPOLLOUT is armed */
+    int armed;                  /* the epoll events asked for */
     int closing;                /* close once out is flushed */
     int64_t drain_ms;           /* when the write side was shut after a
                                  * fatal error; input is discarded */
@@ -63,10 +68,73 @@ typedef struct conn {
     uint64_t fds_at;
     int frame_fds[PROTO_MAX_ATTACHMENTS];
     uint32_t nframe_fds;
-    int64_t created_ms, last_rx_ms, stall_ms;
+    int64_t created_ms, last_rx_ms;
+    int64_t stall_ms;           /* output pending and no progress since */
+    uint64_t stall_written;     /* bytes written since stall_ms */
     int64_t upload_start_ms;    /* READY sent */
     struct conn *next;
 } conn;
+
+/* --- the table of connections -------------------------------------- */
+
+/* The epoll set that connections are armed in. */
+void conn_setup(int ep);
+
+/* The output budget of all connections (config output_budget, MiB). */
+void conn_configure(int output_budget_mib);
+
+/* Fills owner ("uid:N" on the Unix socket, "tcp:ADDR" on TCP) and peer (a
+ * name for the log) for an accepted socket. */
+void conn_identify(int fd, int is_unix, const void *addr, unsigned addrlen,
+                   char owner[64], char peer[80]);
+
+/* A new connection in HANDSHAKE for fd, registered and in the epoll set;
+ * NULL (fd left open) when out of memory or epoll refuses. */
+conn *conn_new(int fd, int is_unix, const char *owner, const char *peer);
+
+/* Unregisters and frees c: its socket, buffers and parked descriptors. Its
+ * streams and upload must be gone already (server.c closes them). */
+void conn_free(conn *c);
+
+conn *conn_first(void);                 /* then c->next */
+conn *conn_by_id(uint64_t id);
+int conn_is_live(const conn *c);        /* still in the table */
+int conn_count(void);
+int conn_count_owner(const char *owner);
+uint32_t conn_parked_fds(void);         /* passed, not yet claimed, all */
+
+/* Closes n descriptors (passed files nobody took). */
+void conn_close_fds(const int *fds, uint32_t n);
+
+/* --- input ----------------------------------------------------------- */
+
+/* recv into c->rbuf (and, on the Unix socket, the descriptors passed with
+ * it, SCM_RIGHTS). Returns what recv returns, or -2 after queueing a fatal
+ * error (the peer passed descriptors it may not). */
+ssize_t conn_recv(conn *c);
+
+/* --- output ---------------------------------------------------------- */
+
+/* Writes what the socket takes and arms EPOLLOUT for the rest, and EPOLLIN
+ * while c's output is below PROTO_OUTPUT_SOFT_BYTES. Keeps the stall
+ * clock (stall_ms: output pending without PROTO_STALL_PROGRESS_BYTES
+ * written since) and gives a big emptied buffer back. -1 when the
+ * connection died. */
+int conn_flush(conn *c);
+
+/* Whether c's requests may be read now (its output is below the soft
+ * limit); request.c stops taking frames when not. */
+int conn_reading(const conn *c);
+
+/* Whether a stream may add a tile to c's output: below the stream
+ * low-water mark, and all connections' output below the budget. */
+int conn_stream_room(const conn *c);
+
+/* Pending output of all connections, bytes. */
+size_t conn_output_total(void);
+
+/* Frees c's receive buffer if it is big and empty. */
+void conn_trim_input(conn *c);
 
 /* Queues m on c. A message that does not fit the output cap means the
  * peer stopped reading long ago: c is marked closing. 0, or -1. */
@@ -80,45 +148,5 @@ void conn_send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
 
 /* Queues a fatal ERROR whatever the code's default, and marks c closing. */
 void conn_fatal(conn *c, uint32_t tag, uint16_t code, const char *msg);
-
-/* --- upload.c --- */
-
-/* The spool that uploads go into. */
-void upload_init(spool *sp);
-
-/* SUBMIT (tile: the server's default tile side), DATA and SUBMIT_END. */
-void upload_submit(conn *c, const proto_msg *m, int tile);
-void upload_data(conn *c, const proto_msg *m);
-void upload_end(conn *c, const proto_msg *m);
-
-/* Drops c's upload in progress, if any; c is READY again. */
-void upload_reset(conn *c);
-
-/* Closes n descriptors received for a SUBMIT with FILES. */
-void upload_close_files(const int *fds, uint32_t n);
-
-/* Whether fd's file lives on FUSE, asked without calling into its file
- * system (whose server is some user's process): from the mount id in
- * /proc/self/fdinfo and the type in /proc/self/mountinfo. -1 when it
- * cannot be told. */
-int upload_on_fuse(int fd);
-
-/* --- stream.c --- */
-
-/* The tile buffer streams read the spool into: 0, or -1 out of memory. */
-int stream_init(void);
-void stream_fini(void);
-
-/* Opens a stream of job id on c. have (may be empty) marks tiles the client
- * already holds. Returns 0, or -1 after sending an ERROR. */
-int stream_open(conn *c, uint32_t tag, uint64_t id, uint32_t flags,
-                const proto_bytes *have);
-
-/* Closes stream k of c (the last one takes its place). */
-void stream_close(conn *c, int k);
-
-/* Moves stream k forward: image info, tiles while the output has room,
- * paced progress, and the end. Returns 1 if the stream closed. */
-int stream_pump(conn *c, int k, int64_t now);
 
 #endif

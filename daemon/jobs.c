@@ -1017,6 +1017,16 @@ uint64_t jobs_find_token(const char *owner, uint64_t token)
     return id;
 }
 
+int jobs_owner_has_job(const char *owner)
+{
+    int has = 0;
+    pthread_mutex_lock(&J.lock);
+    for (job *j = J.head; j && !has; j = j->next)
+        has = !strcmp(j->m.owner, owner);
+    pthread_mutex_unlock(&J.lock);
+    return has;
+}
+
 int jobs_may_queue(const char *owner, proto_err *err)
 {
     uint32_t all = 0, mine = 0;

@@ -91,6 +91,10 @@ void jobs_reconfigure(const jobs_config *cfg);
 uint64_t jobs_find_token(const char *owner, uint64_t token);
 int jobs_may_queue(const char *owner, proto_err *err);
 
+/* Whether owner has a job on the daemon, in any state (the connection
+ * reserve is for them). */
+int jobs_owner_has_job(const char *owner);
+
 /* Takes ownership of s (freed by the intake thread). */
 void jobs_submit(jobs_submission *s);
 

@@ -15,6 +15,7 @@
  */
 #define _GNU_SOURCE     /* accept4, struct ucred */
 #include <arpa/inet.h>
+#include <malloc.h>
 #include <assert.h>
 #include <errno.h>
 #include <fcntl.h>
@@ -36,6 +37,9 @@
 #include <unistd.h>
 
 #include "daemon/conn.h"
+#include "daemon/request.h"
+#include "daemon/stream.h"
+#include "daemon/upload.h"
 #include "daemon/daemon.h"
 #include "daemon/jobs.h"
 #include "daemon/listen.h"
@@ -65,392 +69,41 @@ static struct {
     int64_t wake_rearm_ms;      /* when to put it back */
     int tcp_fd, unix_fd;
     int modbus_fd;              /* passed by systemd, or -1 */
-    conn *conns;
-    int nconns;
-    uint64_t next_conn_id;
     int stopping;
+    int trim;                   /* memory was freed: give it back */
     spool *sp;
 } S;
 
 static void conn_close(conn *c, const char *why);
 
-/* --- output ---------------------------------------------------------- */
+/* --- connections ------------------------------------------------------ */
 
-static void arm_output(conn *c)
-{
-    int want = proto_buf_size(&c->out) > 0;
-    if (want == c->want_out)
-        return;
-    struct epoll_event ev = {.events = EPOLLIN | (want ? EPOLLOUT : 0),
-                             .data.ptr = c};
-    if (epoll_ctl(S.ep, EPOLL_CTL_MOD, c->fd, &ev) == 0)
-        c->want_out = want;
-}
-
-/* Writes what it can. Returns -1 when the connection died. */
-static int flush_out(conn *c)
-{
-    while (proto_buf_size(&c->out) > 0) {
-        ssize_t w = send(c->fd, proto_buf_pending(&c->out),
-                         proto_buf_size(&c->out), MSG_NOSIGNAL);
-        if (w < 0) {
-            if (errno == EINTR)
-                continue;
-            if (errno == EAGAIN || errno == EWOULDBLOCK)
-                break;
-            return -1;
-        }
-        proto_buf_consume(&c->out, (size_t)w);
-        c->stall_ms = 0;
-    }
-    if (proto_buf_size(&c->out) > 0 && !c->stall_ms)
-        c->stall_ms = jobs_now_ms();
-    arm_output(c);
-    return 0;
-}
-
-/* Queues m. A message that does not fit the output cap means the peer
- * stopped reading long ago: the connection is closed (nothing more would
- * get through). */
-int conn_send(conn *c, proto_msg *m)
-{
-    proto_err err;
-    if (proto_encode(&c->out, m, &err) < 0) {
-        log_warnx("%s: cannot queue %s (%s); closing", c->peer,
-                  proto_type_name(m->type), err.msg);
-        c->closing = 1;
-        return -1;
-    }
-    return 0;
-}
-
-/* Queues an ERROR frame for e; a fatal one closes the connection once the
- * output is flushed. */
-void conn_send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e)
-{
-    proto_msg m = {.type = PROTO_ERROR, .tag = tag};
-    m.u.error.job_id = job_id;
-    m.u.error.code = e->code;
-    m.u.error.fatal = e->fatal;
-    m.u.error.message = proto_str_from(e->msg);
-    conn_send(c, &m);
-    if (e->fatal)
-        c->closing = 1;
-}
-
-/* The same with the code's default fatality. */
-void conn_send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
-                     const char *msg)
-{
-    proto_err e;
-    proto_err_set(&e, code, "%s", msg);
-    conn_send_err(c, tag, job_id, &e);
-}
-
-/* An error that ends the connection whatever its code's default. */
-void conn_fatal(conn *c, uint32_t tag, uint16_t code, const char *msg)
-                {
-    proto_err e;
-    proto_err_set(&e, code, "%s", msg);
-    e.fatal = 1;
-    conn_send_err(c, tag, 0, &e);
-}
-
-/* --- streams (stream.c) ---------------------------------------------- */
-
-/* Moves every stream of c forward and writes what the socket takes. A
+/* Writes what the socket takes, handles requests that waited for the
+ * output to drain, moves every stream of c forward and writes again. A
  * connection marked closing only flushes, and is closed once its output
  * (the final ERROR) is out. c may be freed on return. */
 static void conn_pump(conn *c, int64_t now)
 {
+    if (conn_flush(c) < 0) {
+        conn_close(c, "write failed");
+        return;
+    }
+    if (!c->closing && !c->drain_ms && c->rlen >= PROTO_HEADER_SIZE &&
+        conn_reading(c)) {
+        request_input(c);
+        conn_trim_input(c);
+    }
     if (!c->closing)
         for (int k = 0; k < c->nstreams;)
             if (!stream_pump(c, k, now))
                 k++;
-    if (flush_out(c) < 0) {
+    if (conn_flush(c) < 0) {
         conn_close(c, "write failed");
     } else if (c->closing && proto_buf_size(&c->out) == 0 && !c->drain_ms) {
         /* half-close and keep reading a moment: closing with unread input
          * would reset the connection and could destroy the ERROR in flight */
         shutdown(c->fd, SHUT_WR);
         c->drain_ms = now;
-    }
-}
-
-/* --- requests (uploads: upload.c) ------------------------------------ */
-
-typedef struct list_ctx {
-    proto_job_info *jobs;
-    jobs_snapshot *snaps;
-    uint32_t n;
-} list_ctx;
-
-static void list_one(void *ctx, const jobs_snapshot *s)
-{
-    list_ctx *l = ctx;
-    l->snaps[l->n] = *s;
-    l->jobs[l->n] = s->info;
-    /* views must point into our copy, not the caller's scratch */
-    l->jobs[l->n].label = proto_str_from(l->snaps[l->n].label);
-    l->jobs[l->n].scene_name = proto_str_from(l->snaps[l->n].scene_name);
-    l->jobs[l->n].message = proto_str_from(l->snaps[l->n].message);
-    l->n++;
-}
-
-static void on_list(conn *c, const proto_msg *m)
-{
-    uint32_t cap = PROTO_MAX_LIST_JOBS;
-    list_ctx l = {calloc(cap, sizeof *l.jobs), calloc(cap, sizeof *l.snaps), 0};
-    if (!l.jobs || !l.snaps) {
-        free(l.jobs);
-        free(l.snaps);
-        conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
-        return;
-    }
-    uint32_t total = jobs_foreach(m->u.list.state_mask, cap, list_one, &l);
-    proto_msg r = {.type = PROTO_LIST_REPLY, .tag = m->tag};
-    r.u.list_reply.total = total;
-    r.u.list_reply.count = l.n;
-    r.u.list_reply.jobs = l.jobs;
-    conn_send(c, &r);
-    free(l.jobs);
-    free(l.snaps);
-}
-
-static int owner_may_change(const conn *c, const jobs_snapshot *s)
-{
-    return !strcmp(c->owner, s->owner) || !strcmp(c->owner, "uid:0");
-}
-
-static void on_request(conn *c, const proto_msg *m)
-{
-    proto_msg r;
-    proto_err err;
-    jobs_snapshot *snap = NULL;
-    uint8_t state;
-
-    switch (m->type) {
-    case PROTO_PING:
-        memset(&r, 0, sizeof r);
-        r.type = PROTO_PONG;
-        r.tag = m->tag;
-        r.u.ping = m->u.ping;
-        conn_send(c, &r);
-        return;
-    case PROTO_SUBMIT:
-        upload_submit(c, m, S.cfg.tile);
-        return;
-    case PROTO_ATTACH:
-        if (stream_open(c, m->tag, m->u.attach.job_id, m->u.attach.flags,
-                        &m->u.attach.have) == 0)
-            log_debug("%s: attached to job %" PRIu64, c->peer, m->u.attach.job_id);
-        return;
-    case PROTO_STATUS:
-        snap = malloc(sizeof *snap);
-        if (!snap || jobs_snapshot_get(m->u.job.job_id, snap) < 0) {
-            char msg[64];
-            snprintf(msg, sizeof msg, "no job %" PRIu64, m->u.job.job_id);
-            conn_send_error(c, m->tag, m->u.job.job_id, PROTO_E_NO_SUCH_JOB, msg);
-        } else {
-            memset(&r, 0, sizeof r);
-            r.type = PROTO_STATUS_REPLY;
-            r.tag = m->tag;
-            r.u.status = snap->info;
-            conn_send(c, &r);
-        }
-        free(snap);
-        return;
-    case PROTO_LIST:
-        on_list(c, m);
-        return;
-    case PROTO_CANCEL:
-    case PROTO_SET_PRIORITY: {
-        uint64_t id = m->type == PROTO_CANCEL ? m->u.job.job_id
-                                              : m->u.set_priority.job_id;
-        snap = malloc(sizeof *snap);
-        int rc;
-        if (!snap || jobs_snapshot_get(id, snap) < 0) {
-            rc = -1;
-            proto_err_set(&err, PROTO_E_NO_SUCH_JOB, "no job %" PRIu64, id);
-        } else if (!owner_may_change(c, snap)) {
-            rc = -1;
-            proto_err_set(&err, PROTO_E_PERMISSION, "job %" PRIu64 " belongs to %s",
-                          id, snap->owner);
-        } else if (m->type == PROTO_CANCEL) {
-            char why[96];
-            snprintf(why, sizeof why, "cancelled by %s", c->owner);
-            rc = jobs_cancel(id, why, &state, &err);
-        } else {
-            rc = jobs_set_priority(id, m->u.set_priority.priority, &state, &err);
-        }
-        free(snap);
-        if (rc < 0) {
-            conn_send_err(c, m->tag, id, &err);
-            return;
-        }
-        memset(&r, 0, sizeof r);
-        r.type = PROTO_OK;
-        r.tag = m->tag;
-        r.u.ok.job_id = id;
-        r.u.ok.state = state;
-        conn_send(c, &r);
-        return;
-    }
-    default:
-        conn_send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "that message is not expected "
-                   "from a client now");
-        return;
-    }
-}
-
-static void on_hello(conn *c, const proto_msg *m)
-{
-    const proto_hello *h = &m->u.hello;
-    if (h->min_version > PROTO_VERSION || h->max_version < PROTO_VERSION_MIN) {
-        char msg[160];
-        snprintf(msg, sizeof msg, "this server speaks protocol versions %d to %d; "
-                 "the client offered %u to %u", PROTO_VERSION_MIN, PROTO_VERSION,
-                 h->min_version, h->max_version);
-        conn_send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
-        c->closing = 1;
-        return;
-    }
-    if (h->auth_method != PROTO_AUTH_NONE || h->credentials.len != 0) {
-        conn_send_error(c, m->tag, 0, PROTO_E_AUTH, h->auth_method != PROTO_AUTH_NONE ?
-                   "no authentication method is enabled on this server; use "
-                   "method 0 (none)" : "method 0 (none) takes no credentials");
-        c->closing = 1;
-        return;
-    }
-    proto_msg r = {.type = PROTO_HELLO_OK, .tag = m->tag};
-    c->version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
-    r.u.hello_ok.version = c->version;
-    char sw[PROTO_MAX_SOFTWARE];
-    snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
-    r.u.hello_ok.software = proto_str_from(sw);
-    conn_send(c, &r);
-    c->state = C_READY;
-    log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
-}
-
-/* Handles one decoded frame according to the connection's state. */
-static void on_frame(conn *c, const proto_msg *m)
-{
-    switch (c->state) {
-    case C_HANDSHAKE:
-        assert(m->type == PROTO_HELLO);     /* conn_input refused the rest */
-        on_hello(c, m);
-        return;
-    case C_UPLOAD:
-        if ((m->type == PROTO_DATA || m->type == PROTO_SUBMIT_END) &&
-            m->tag != c->upload_tag) {
-            char msg[128];
-            snprintf(msg, sizeof msg, "%s carries tag %u, not the SUBMIT's %u; "
-                     "the upload is dropped", proto_type_name(m->type), m->tag,
-                     c->upload_tag);
-            upload_reset(c);
-            conn_fatal(c, m->tag, PROTO_E_SEQUENCE, msg);
-        } else if (m->type == PROTO_DATA)
-            upload_data(c, m);
-        else if (m->type == PROTO_SUBMIT_END)
-            upload_end(c, m);
-        else {
-            upload_reset(c);
-            conn_fatal(c, m->tag, PROTO_E_SEQUENCE, "only DATA and "
-                       "SUBMIT_END may follow SUBMIT; the upload is dropped");
-        }
-        return;
-    case C_READY:
-        if (m->type == PROTO_HELLO || m->type == PROTO_DATA ||
-            m->type == PROTO_SUBMIT_END) {
-            conn_send_error(c, m->tag, 0, PROTO_E_SEQUENCE, m->type == PROTO_HELLO ?
-                       "HELLO was already received" : "no upload in progress");
-            return;
-        }
-        on_request(c, m);
-        return;
-    }
-}
-
-/* Takes every whole frame out of the receive buffer. */
-static void conn_input(conn *c)
-{
-    size_t pos = 0;
-    while (!c->closing && c->rlen - pos >= PROTO_HEADER_SIZE) {
-        proto_header h;
-        proto_err err;
-        if (proto_header_parse(c->rbuf + pos, &h, &err) < 0) {
-            err.fatal = 1;      /* no way to find the next frame */
-            conn_send_err(c, 0, 0, &err);
-            break;
-        }
-        if (!proto_type_from_client(h.type)) {
-            conn_send_error(c, h.tag, 0, PROTO_E_SEQUENCE, "that message type only "
-                       "travels from server to client");
-            c->closing = 1;
-            break;
-        }
-        /* judged on the header, before a byte of its payload is buffered:
-         * a peer that has not said HELLO gets no room for a bigger frame */
-        if (c->state == C_HANDSHAKE && h.type != PROTO_HELLO) {
-            conn_send_error(c, h.tag, 0, PROTO_E_SEQUENCE, "the first message must "
-                       "be HELLO");
-            c->closing = 1;
-            break;
-        }
-        size_t need = PROTO_HEADER_SIZE + h.len;
-        if (c->rlen - pos < need) {
-            if (need > c->rcap) {
-                /* the length was checked against the type's limit above */
-                memmove(c->rbuf, c->rbuf + pos, c->rlen - pos);
-                c->rlen -= pos;
-                pos = 0;
-                uint8_t *nb = realloc(c->rbuf, need);
-                if (!nb) {
-                    conn_send_error(c, h.tag, 0, PROTO_E_INTERNAL, "out of memory");
-                    c->closing = 1;
-                    break;
-                }
-                c->rbuf = nb;
-                c->rcap = need;
-            }
-            break;
-        }
-        /* descriptors that came with this frame's bytes are this frame's */
-        uint64_t start = c->rx_total - c->rlen + pos;
-        if (c->nfds && c->fds_at > start && c->fds_at <= start + need) {
-            memcpy(c->frame_fds, c->fds, c->nfds * sizeof *c->fds);
-            c->nframe_fds = c->nfds;
-            c->nfds = 0;
-            if (h.type != PROTO_SUBMIT) {
-                upload_close_files(c->frame_fds, c->nframe_fds);
-                c->nframe_fds = 0;
-                conn_fatal(c, h.tag, PROTO_E_BAD_REQUEST, "file descriptors "
-                           "may come only with a SUBMIT that has FILES");
-                break;
-            }
-        }
-        proto_msg m;
-        if (proto_decode(&h, c->rbuf + pos + PROTO_HEADER_SIZE, &m, &err) < 0) {
-            /* before HELLO_OK and inside an upload every error ends the
-             * connection (PROTOCOL.md 5.1) */
-            if (c->state != C_READY)
-                err.fatal = 1;
-            if (c->state == C_UPLOAD)
-                upload_reset(c);
-            conn_send_err(c, h.tag, 0, &err);
-        } else {
-            c->last_rx_ms = jobs_now_ms();
-            on_frame(c, &m);
-        }
-        /* what the frame's handler did not take */
-        upload_close_files(c->frame_fds, c->nframe_fds);
-        c->nframe_fds = 0;
-        pos += need;
-    }
-    if (pos) {
-        memmove(c->rbuf, c->rbuf + pos, c->rlen - pos);
-        c->rlen -= pos;
     }
 }
 
@@ -469,77 +122,6 @@ static void raise_fd_limit(void)
     }
 }
 
-/* Passed descriptors that connections hold, not yet claimed. */
-static uint32_t parked_fds(void)
-{
-    uint32_t n = 0;
-    for (const conn *c = S.conns; c; c = c->next)
-        n += c->nfds;
-    return n;
-}
-
-/*
- * recv into c->rbuf; on the Unix socket also the file descriptors that
- * come along (SCM_RIGHTS), kept with the offset in the input where they
- * came for the frame they belong to. More than a SUBMIT can claim, a
- * second set before the first found its frame, or more than the daemon
- * keeps for all connections together is the peer's fault: they are
- * closed and the connection ends (-2).
- */
-static ssize_t conn_recv(conn *c)
-{
-    if (!c->is_unix)
-        return recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
-    union {
-        char buf[CMSG_SPACE(sizeof(int) * PROTO_MAX_ATTACHMENTS)];
-        struct cmsghdr align;
-    } u;
-    struct iovec iov = {c->rbuf + c->rlen, c->rcap - c->rlen};
-    struct msghdr mh = {.msg_iov = &iov, .msg_iovlen = 1,
-                        .msg_control = u.buf, .msg_controllen = sizeof u.buf};
-    ssize_t r = recvmsg(c->fd, &mh, MSG_CMSG_CLOEXEC);
-    if (r < 0)
-        return r;
-    const char *why = (mh.msg_flags & MSG_CTRUNC) ?
-        "more file descriptors than a SUBMIT has attachments" : NULL;
-    int got[PROTO_MAX_ATTACHMENTS];
-    uint32_t ngot = 0;
-    for (struct cmsghdr *cm = CMSG_FIRSTHDR(&mh); cm; cm = CMSG_NXTHDR(&mh, cm)) {
-        if (cm->cmsg_level != SOL_SOCKET || cm->cmsg_type != SCM_RIGHTS)
-            continue;
-        size_t n = (cm->cmsg_len - CMSG_LEN(0)) / sizeof(int);
-        const unsigned char *p = CMSG_DATA(cm);
-        for (size_t i = 0; i < n; i++) {
-            int fd;
-            memcpy(&fd, p + i * sizeof fd, sizeof fd);
-            if (ngot < PROTO_MAX_ATTACHMENTS) {
-                got[ngot++] = fd;
-            } else {
-                close(fd);
-                why = "more file descriptors than a SUBMIT has attachments";
-            }
-        }
-    }
-    if (ngot && !why && c->nfds)
-        why = "file descriptors for a second frame before the first came whole";
-    uint16_t code = PROTO_E_BAD_REQUEST;
-    if (ngot && !why && parked_fds() + ngot > PROTO_MAX_PARKED_FDS) {
-        why = "the server holds too many passed files now; try again later";
-        code = PROTO_E_BUSY;
-    }
-    if (why) {
-        upload_close_files(got, ngot);
-        conn_fatal(c, 0, code, why);
-        return -2;
-    }
-    if (ngot) {
-        memcpy(c->fds, got, ngot * sizeof *got);
-        c->nfds = ngot;
-        c->fds_at = c->rx_total + (uint64_t)r;
-    }
-    return r;
-}
-
 static void conn_readable(conn *c)
 {
     if (c->drain_ms) {
@@ -551,7 +133,8 @@ static void conn_readable(conn *c)
             conn_close(c, "closed after a fatal error");
         return;
     }
-    for (int rounds = 0; rounds < 16 && !c->closing; rounds++) {
+    /* at most 16 reads a turn, and none while the replies are not read */
+    for (int rounds = 0; rounds < 16 && !c->closing && conn_reading(c); rounds++) {
         if (c->rcap - c->rlen < 4096) {
             size_t ncap = c->rcap < 64 * 1024 ? 64 * 1024 : c->rcap;
             if (ncap - c->rlen < 4096)
@@ -581,40 +164,43 @@ static void conn_readable(conn *c)
         }
         c->rlen += (size_t)r;
         c->rx_total += (uint64_t)r;
-        conn_input(c);
+        request_input(c);
     }
+    conn_trim_input(c);
     conn_pump(c, jobs_now_ms());
-}
-
-/* --- connections ------------------------------------------------------ */
-
-static conn *conn_by_id(uint64_t id)
-{
-    for (conn *c = S.conns; c; c = c->next)
-        if (c->id == id)
-            return c;
-    return NULL;
 }
 
 static void conn_close(conn *c, const char *why)
 {
-    conn **p = &S.conns;
-    while (*p && *p != c)
-        p = &(*p)->next;
-    if (!*p)
+    if (!conn_is_live(c))
         return;
-    *p = c->next;
     log_debug("%s: connection closed: %s", c->peer, why);
-    epoll_ctl(S.ep, EPOLL_CTL_DEL, c->fd, NULL);
-    close(c->fd);
     while (c->nstreams)
         stream_close(c, 0);
     upload_reset(c);
-    upload_close_files(c->fds, c->nfds);
-    proto_buf_free(&c->out);
-    free(c->rbuf);
-    free(c);
-    S.nconns--;
+    conn_free(c);
+    S.trim = 1;
+}
+
+/* Why a new connection of owner may not be admitted now, or NULL. The
+ * table's last connection_reserve places are for owners who have a job
+ * (and hold few connections), so a stranger filling the table cannot lock
+ * them out of it. */
+static const char *refusal(const char *owner)
+{
+    int n = conn_count(), max = S.cfg.max_connections;
+    int reserve = S.cfg.connection_reserve < max ? S.cfg.connection_reserve : max - 1;
+    if (S.stopping)
+        return "the server is stopping";
+    if (n >= max)
+        return "too many connections; try again later";
+    int mine = conn_count_owner(owner);
+    if (mine >= S.cfg.max_connections_per_owner)
+        return "too many connections from you; close some or try again later";
+    if (n >= max - reserve &&
+        (mine >= PROTO_RESERVE_PER_OWNER || !jobs_owner_has_job(owner)))
+        return "too many connections; try again later";
+    return NULL;
 }
 
 static void accept_on(int lfd, int is_unix)
@@ -624,19 +210,25 @@ static void accept_on(int lfd, int is_unix)
         socklen_t sl = sizeof ss;
         int fd = accept4(lfd, (struct sockaddr *)&ss, &sl, SOCK_NONBLOCK | SOCK_CLOEXEC);
         if (fd < 0) {
-            if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR)
+            if (errno == EMFILE || errno == ENFILE)
+                log_warnx("accept: out of file descriptors (%d connections)",
+                          conn_count());
+            else if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR)
                 log_warn("accept");
             return;
         }
-        if (S.stopping || S.nconns >= S.cfg.max_connections) {
+        char owner[64], peer[80];
+        conn_identify(fd, is_unix, &ss, sl, owner, peer);
+        const char *why = refusal(owner);
+        if (why) {
             /* a short, best-effort refusal, then close */
+            log_debug("%s: refused: %s", peer, why);
             proto_buf b;
             proto_buf_init(&b, 0);
             proto_msg m = {.type = PROTO_ERROR};
             m.u.error.code = S.stopping ? PROTO_E_SHUTDOWN : PROTO_E_BUSY;
             m.u.error.fatal = 1;
-            m.u.error.message = proto_str_from(S.stopping ? "the server is stopping" :
-                                               "too many connections; try again later");
+            m.u.error.message = proto_str_from(why);
             proto_err e;
             if (proto_encode(&b, &m, &e) == 0) {
                 ssize_t w = send(fd, proto_buf_pending(&b), proto_buf_size(&b),
@@ -647,49 +239,11 @@ static void accept_on(int lfd, int is_unix)
             close(fd);
             continue;
         }
-        conn *c = calloc(1, sizeof *c);
+        conn *c = conn_new(fd, is_unix, owner, peer);
         if (!c) {
             close(fd);
             continue;
         }
-        c->id = ++S.next_conn_id;
-        c->fd = fd;
-        c->is_unix = is_unix;
-        c->upload_fd = -1;
-        c->state = C_HANDSHAKE;
-        c->created_ms = c->last_rx_ms = jobs_now_ms();
-        proto_buf_init(&c->out, PROTO_MAX_OUTPUT_BYTES);
-        if (is_unix) {
-            struct ucred cr;
-            socklen_t cl = sizeof cr;
-            if (getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cr, &cl) == 0) {
-                snprintf(c->owner, sizeof c->owner, "uid:%u", (unsigned)cr.uid);
-                snprintf(c->peer, sizeof c->peer, "unix(uid %u, pid %d)",
-                         (unsigned)cr.uid, (int)cr.pid);
-            } else {
-                snprintf(c->owner, sizeof c->owner, "unix");
-                snprintf(c->peer, sizeof c->peer, "unix");
-            }
-        } else {
-            char host[INET6_ADDRSTRLEN] = "?", port[8] = "?";
-            getnameinfo((struct sockaddr *)&ss, sl, host, sizeof host, port,
-                        sizeof port, NI_NUMERICHOST | NI_NUMERICSERV);
-            snprintf(c->owner, sizeof c->owner, "tcp:%s", host);
-            snprintf(c->peer, sizeof c->peer, "%s:%s", host, port);
-            int one = 1;
-            setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-        }
-        struct epoll_event ev = {.events = EPOLLIN, .data.ptr = c};
-        if (epoll_ctl(S.ep, EPOLL_CTL_ADD, fd, &ev) < 0) {
-            log_warn("epoll_ctl");
-            close(fd);
-            proto_buf_free(&c->out);
-            free(c);
-            continue;
-        }
-        c->next = S.conns;
-        S.conns = c;
-        S.nconns++;
         log_debug("%s: connected", c->peer);
     }
 }
@@ -704,10 +258,12 @@ static void on_jobs_events(void)
     (void)r;
     int64_t now = jobs_now_ms();
     jobs_event *e = jobs_events_take();
+    if (e)
+        S.trim = 1;     /* a scene checked or freed, at most once a second */
     while (e) {
         jobs_event *next = e->next;
         if (e->kind == JOBS_EV_CHANGED) {
-            for (conn *c = S.conns, *cn; c; c = cn) {
+            for (conn *c = conn_first(), *cn; c; c = cn) {
                 cn = c->next;
                 for (int k = 0; k < c->nstreams; k++)
                     if (c->streams[k].job_id == e->job_id) {
@@ -745,7 +301,7 @@ static void on_jobs_events(void)
 
 static void on_tick(int64_t now)
 {
-    for (conn *c = S.conns, *cn; c; c = cn) {
+    for (conn *c = conn_first(), *cn; c; c = cn) {
         cn = c->next;
         if (c->drain_ms) {
             if (now - c->drain_ms > 1000)
@@ -753,7 +309,7 @@ static void on_tick(int64_t now)
             continue;
         }
         if (c->stall_ms && now - c->stall_ms > PROTO_WRITE_STALL_TIMEOUT_S * 1000) {
-            conn_close(c, "the peer stopped reading");
+            conn_close(c, "the peer stopped reading (no write progress)");
             continue;
         }
         if (!c->closing && c->state == C_HANDSHAKE &&
@@ -868,6 +424,8 @@ static void do_reload(void)
     snprintf(n.spool, sizeof n.spool, "%s", S.cfg.spool);
     n.threads = S.cfg.threads;
     S.cfg = n;
+    request_configure(n.tile);
+    conn_configure(n.output_budget_mib);
     log_set_level((enum log_level)n.log_level);
     jobs_config jc = jobs_cfg_of(&n);
     jobs_reconfigure(&jc);
@@ -888,6 +446,10 @@ int server_run(const config *cfg, server_reload_fn reload)
     notify_init();
 
     raise_fd_limit();
+    /* Buffers of 128 KiB and more are mapped and unmapped on their own,
+     * at once; a fixed threshold also stops glibc from raising it after the
+     * first big free, which would keep every later one in the heap. */
+    mallopt(M_MMAP_THRESHOLD, 128 * 1024);
     if (stream_init() < 0)
         fatalx(EX_OSERR, "out of memory");
     int busy;
@@ -933,6 +495,9 @@ int server_run(const config *cfg, server_reload_fn reload)
     S.ep = epoll_create1(EPOLL_CLOEXEC);
     if (S.sig_fd < 0 || S.wake_fd < 0 || S.urgent_fd < 0 || S.ep < 0)
         fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
+    conn_setup(S.ep);
+    conn_configure(cfg->output_budget_mib);
+    request_configure(cfg->tile);
 
     rt_error rerr;
     if (rt_device_init(cfg->embree_config, &rerr) < 0)
@@ -1003,13 +568,7 @@ int server_run(const config *cfg, server_reload_fn reload)
             } else {
                 conn *c = tag;
                 /* c may have been closed by an earlier event of this batch */
-                int live = 0;
-                for (conn *x = S.conns; x; x = x->next)
-                    if (x == c) {
-                        live = 1;
-                        break;
-                    }
-                if (!live)
+                if (!conn_is_live(c))
                     continue;
                 if (evs[i].events & (EPOLLIN | EPOLLHUP | EPOLLERR))
                     conn_readable(c);
@@ -1025,18 +584,26 @@ int server_run(const config *cfg, server_reload_fn reload)
             last_tick = now;
         }
         if (now - last_expire >= 1000) {
-            jobs_expire(now);
+            if (jobs_expire(now) > 0)
+                S.trim = 1;
             last_expire = now;
+            if (S.trim) {
+                /* what closed connections, expired jobs, finished scenes
+                 * and refused uploads freed goes back to the system
+                 * (glibc keeps freed heap otherwise) */
+                malloc_trim(0);
+                S.trim = 0;
+            }
         }
         notify_tick(now);
     }
 
     /* stop: tell clients, stop the workers (the tiles they finish are kept) */
     notify_stopping();
-    for (conn *c = S.conns, *cn; c; c = cn) {
+    for (conn *c = conn_first(), *cn; c; c = cn) {
         cn = c->next;
         conn_send_error(c, 0, 0, PROTO_E_SHUTDOWN, "the server is stopping");
-        flush_out(c);
+        conn_flush(c);
         conn_close(c, "shutdown");
     }
     modbus_stop();

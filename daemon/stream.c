@@ -3,8 +3,10 @@
  * client lacks, paced PROGRESS, and END (PROTOCOL.md 5.4).
  *
  * Tiles are pulled from the spool into the connection's output only while
- * it holds less than OUT_LOW_WATER bytes, so a slow reader holds a few
- * tiles in memory, never a whole image, and never delays anyone else.
+ * it holds less than PROTO_STREAM_LOW_WATER bytes and all connections
+ * together stay within the output budget (conn_stream_room), so a slow
+ * reader pins one tile or so, never a whole image, and never delays
+ * anyone else.
  * Runs on the event loop's thread (server.c).
  */
 #include <inttypes.h>
@@ -13,11 +15,8 @@
 #include <string.h>
 
 #include "daemon/conn.h"
+#include "daemon/stream.h"
 #include "daemon/log.h"
-
-/* Refill a connection's output with tiles only below this many pending
- * bytes: enough to keep a fast link busy, little for a slow one to pin. */
-#define OUT_LOW_WATER   (2u * 1024u * 1024u)
 
 static uint8_t *tilebuf;        /* one maximal tile, for spool reads */
 
@@ -141,7 +140,7 @@ int stream_pump(conn *c, int k, int64_t now)
     int drained = 1;    /* every finished tile is out (or queued) */
     if (s->flags & PROTO_STREAM_TILES) {
         while (s->nsent < s->ntiles) {
-            if (proto_buf_size(&c->out) >= OUT_LOW_WATER) {
+            if (!conn_stream_room(c)) {
                 drained = 0;    /* the rest when the output has room */
                 break;
             }

@@ -18,6 +18,8 @@
 
 #include "daemon/conn.h"
 #include "daemon/log.h"
+#include "daemon/stream.h"
+#include "daemon/upload.h"
 #include "render/exrio.h"
 
 static spool *up_sp;            /* where uploads go */
@@ -39,12 +41,6 @@ void upload_reset(conn *c)
         c->pending = NULL;
     }
     c->state = C_READY;
-}
-
-void upload_close_files(const int *fds, uint32_t n)
-{
-    for (uint32_t i = 0; i < n; i++)
-        close(fds[i]);
 }
 
 int upload_on_fuse(int fd)
@@ -141,7 +137,7 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
         snprintf(err, sizeof err, "SUBMIT: file descriptors came with it, but "
                  "it does not have the flag FILES");
     if (err[0]) {
-        upload_close_files(files, nfiles);
+        conn_close_fds(files, nfiles);
         conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
         return;
     }
@@ -149,7 +145,7 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
     for (uint32_t i = 0; i < sb->nattachments; i++)
         total += sb->attachments[i].size;
     if (total > PROTO_MAX_SCENE_BYTES + PROTO_MAX_UPLOAD_BYTES) {
-        upload_close_files(files, nfiles);
+        conn_close_fds(files, nfiles);
         conn_send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
         return;
     }
@@ -164,27 +160,27 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
         if (jobs_snapshot_get(same, &snap) == 0)
             r.u.accepted.queue_pos = snap.info.queue_pos;
         conn_send(c, &r);
-        upload_close_files(files, nfiles);
+        conn_close_fds(files, nfiles);
         if (sb->flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS))
             stream_open(c, m->tag, same, sb->flags, NULL);
         return;
     }
     proto_err qerr;
     if (jobs_may_queue(c->owner, &qerr) < 0) {
-        upload_close_files(files, nfiles);
+        conn_close_fds(files, nfiles);
         conn_send_err(c, m->tag, 0, &qerr);
         return;
     }
     if (want)
         check_files(c, sb, files, nfiles, err, sizeof err);
     if (err[0]) {
-        upload_close_files(files, nfiles);
+        conn_close_fds(files, nfiles);
         conn_send_error(c, m->tag, 0, PROTO_E_BAD_REQUEST, err);
         return;
     }
     jobs_submission *js = calloc(1, sizeof *js);
     if (!js) {
-        upload_close_files(files, nfiles);
+        conn_close_fds(files, nfiles);
         conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
         return;
     }

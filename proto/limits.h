@@ -100,18 +100,49 @@
 #define PROTO_MAX_LIST_JOBS     4096u
 
 /* --- daemon resources ---------------------------------------------- */
-/* PROTO_MAX_CONNECTIONS, PROTO_MAX_JOBS_PER_OWNER and the two timeouts are
- * the defaults of tesserad's config keys of those names (daemon/config.c
- * takes them from here; an admin may change them). */
+/* PROTO_MAX_CONNECTIONS, PROTO_MAX_CONNECTIONS_PER_OWNER,
+ * PROTO_CONNECTION_RESERVE, PROTO_MAX_JOBS_PER_OWNER, PROTO_OUTPUT_BUDGET_MIB
+ * and the two timeouts are the defaults of tesserad's config keys of those
+ * names (daemon/config.c takes them from here; an admin may change them). */
 
 /* Open connections: each may hold a 1 MiB receive buffer and an output
  * buffer; 256 keeps the worst case well under a GiB. */
 #define PROTO_MAX_CONNECTIONS   256
 
-/* Pending output per connection: above this the daemon stops queueing
- * tiles for it (they wait in the spool), so a slow reader costs memory for
- * four maximal tiles at most. */
+/* Connections one owner may hold at once (handshake included): one user's
+ * script, or one hostile peer, cannot fill the table for everyone. */
+#define PROTO_MAX_CONNECTIONS_PER_OWNER 32
+
+/* The last this many of max_connections admit only an owner who has a job
+ * on the daemon and fewer than PROTO_RESERVE_PER_OWNER connections: with
+ * the table full of strangers, the owner of a job can still reach it. */
+#define PROTO_CONNECTION_RESERVE 16
+#define PROTO_RESERVE_PER_OWNER  2
+
+/* Pending output per connection, hard bound: a reply that would pass it
+ * closes the connection. Four maximal tiles. It is reached only by a peer
+ * that asks faster than it reads, and reading stops long before: */
 #define PROTO_MAX_OUTPUT_BYTES  (64u * 1024u * 1024u)
+
+/* ... at this much pending output the daemon reads no more requests from
+ * the connection until its output drains below it (replies cannot pile
+ * up behind a peer that does not read them). */
+#define PROTO_OUTPUT_SOFT_BYTES (1024u * 1024u)
+
+/* Streams refill a connection's output with tiles only while it holds
+ * less than this (one tile always fits into an empty output): a reader
+ * that stops reading pins this plus one tile, not its job. */
+#define PROTO_STREAM_LOW_WATER  (256u * 1024u)
+
+/* Pending output of all connections together, in MiB: above it no stream
+ * refills until some output drains, so many slow readers together cannot
+ * take more than this (plus one tile each). */
+#define PROTO_OUTPUT_BUDGET_MIB 256
+
+/* Write progress: with output pending, a connection must take at least this
+ * many bytes (or all of it) every PROTO_WRITE_STALL_TIMEOUT_S seconds; a
+ * trickle of a few bytes does not keep a stalled reader alive. */
+#define PROTO_STALL_PROGRESS_BYTES (64u * 1024u)
 
 /* Passed files (SUBMIT with FILES) that connections hold at once, not yet
  * claimed by their frame: one connection can hold 64 only while its SUBMIT
@@ -135,8 +166,8 @@
  * then it is closed (clients PING to stay connected). */
 #define PROTO_IDLE_TIMEOUT_S    300
 
-/* Seconds the daemon waits while pending output cannot be written at all:
- * a reader that stopped reading is dropped. */
+/* Seconds the daemon waits while pending output makes no progress (see
+ * PROTO_STALL_PROGRESS_BYTES): a reader that stopped reading is dropped. */
 #define PROTO_WRITE_STALL_TIMEOUT_S 60
 
 /* PROGRESS pacing per stream: no more often than every 250 ms (a progress

@@ -1458,29 +1458,63 @@ def never_reading_client(ctx):
 
 
 @case
-def hundred_connections(ctx):
+def owner_connection_cap(ctx):
+    # One owner (this peer's address) may hold max_connections_per_owner
+    # connections (32 by default, PROTOCOL.md 10); the next one is refused
+    # with a fatal BUSY before a byte is read, and closing them frees the
+    # places again.
+    cap = OPT.per_owner
     conns = []
     try:
-        for _ in range(100):
+        for _ in range(cap):
             conns.append(conn(timeout=20))
         for c in conns:
             c.send(HELLO, 1, hello_payload())
         for i, c in enumerate(conns):
-            mtype, tag, p = recv(c, 'connection %d of 100' % i, 20)
-            need(mtype == HELLO_OK, 'connection %d of 100: %s'
-                 % (i, pc.decode_error(p) if mtype == ERROR else
+            mtype, tag, p = recv(c, 'connection %d of %d' % (i + 1, cap), 20)
+            need(mtype == HELLO_OK, 'connection %d of %d: %s'
+                 % (i + 1, cap, pc.decode_error(p) if mtype == ERROR else
                     pc.TYPE_NAMES[mtype]))
+        extra = conn(timeout=20)
+        mtype, tag, p = recv(extra, 'connection %d' % (cap + 1), 20)
+        need(mtype == ERROR, 'connection %d of one owner was not refused: %s'
+             % (cap + 1, pc.TYPE_NAMES.get(mtype, mtype)))
+        e = pc.decode_error(p)
+        need(e.code == 9 and e.fatal and 'from you' in e.message,
+             'connection %d: expected a fatal BUSY naming the owner cap, got '
+             '%s' % (cap + 1, e))
+        extra.close()
     finally:
         for i, c in enumerate(conns):
             if i % 2:
                 c.sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER,
                                   struct.pack('ii', 1, 0))
             c.close()
-    # and 100 that connect and go without a word
-    conns = [conn() for _ in range(100)]
+    # the places come back once the daemon has seen the closes
+    wait_admitted('after closing %d connections' % cap)
+    # and many that connect and go without a word (half of them refused)
+    conns = [conn() for _ in range(2 * cap)]
     for c in conns:
         c.close()
-    time.sleep(0.5)
+    wait_admitted('after %d connections that said nothing' % (2 * cap))
+
+
+def wait_admitted(what, limit_s=20):
+    """Waits until a new connection gets HELLO_OK (the daemon has taken
+    the closes of earlier ones); a refusal meanwhile is BUSY."""
+    deadline = time.monotonic() + limit_s
+    while True:
+        c = conn(timeout=limit_s)
+        c.send(HELLO, 1, hello_payload())
+        mtype, tag, p = recv(c, 'a connection ' + what, limit_s)
+        c.close()
+        if mtype == HELLO_OK:
+            return
+        e = pc.decode_error(p)
+        need(e.code == 9, 'a connection %s: %s' % (what, e))
+        need(time.monotonic() < deadline, 'no connection admitted %d s %s'
+             % (limit_s, what))
+        time.sleep(0.02)
 
 
 # ----------------------------------------------------------------- main
@@ -1498,6 +1532,8 @@ def main():
     ap.add_argument('--scene', default=os.path.join(ROOT, 'scenes',
                                                     'fig3.json'))
     ap.add_argument('--max-rss-mb', type=int, default=500)
+    ap.add_argument('--per-owner', type=int, default=32,
+                    help='the daemon\'s max_connections_per_owner')
     ap.add_argument('--only', help='comma-separated case names')
     ap.add_argument('--list', action='store_true')
     ap.add_argument('-v', '--verbose', action='store_true')

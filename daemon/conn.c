@@ -1,0 +1,349 @@
+/*
+ * conn.c -- client connections: the table of them, their identity (owner
+ * and peer name), receiving bytes and passed descriptors, and the bounded
+ * output queue with its epoll arming. What a connection's frames mean is
+ * request.c's; when to read and close is the event loop's (server.c).
+ */
+#define _GNU_SOURCE     /* struct ucred */
+#include <arpa/inet.h>
+#include <errno.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/epoll.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include "daemon/conn.h"
+#include "daemon/log.h"
+
+static struct {
+    int ep;
+    conn *list;
+    int n;
+    uint64_t next_id;
+    size_t out_total;           /* pending output of every connection */
+    size_t budget;              /* streams wait above it */
+} C = {.ep = -1, .budget = (size_t)PROTO_OUTPUT_BUDGET_MIB << 20};
+
+/* --- the table -------------------------------------------------------- */
+
+void conn_setup(int ep)
+{
+    C.ep = ep;
+}
+
+void conn_configure(int output_budget_mib)
+{
+    C.budget = (size_t)output_budget_mib << 20;
+}
+
+void conn_identify(int fd, int is_unix, const void *addr, unsigned addrlen,
+                   char owner[64], char peer[80])
+{
+    if (is_unix) {
+        struct ucred cr;
+        socklen_t cl = sizeof cr;
+        if (getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cr, &cl) == 0) {
+            snprintf(owner, 64, "uid:%u", (unsigned)cr.uid);
+            snprintf(peer, 80, "unix(uid %u, pid %d)", (unsigned)cr.uid, (int)cr.pid);
+        } else {
+            snprintf(owner, 64, "unix");
+            snprintf(peer, 80, "unix");
+        }
+    } else {
+        char host[INET6_ADDRSTRLEN] = "?", port[8] = "?";
+        getnameinfo(addr, (socklen_t)addrlen, host, sizeof host, port, sizeof port,
+                    NI_NUMERICHOST | NI_NUMERICSERV);
+        snprintf(owner, 64, "tcp:%s", host);
+        snprintf(peer, 80, "%s:%s", host, port);
+    }
+}
+
+conn *conn_new(int fd, int is_unix, const char *owner, const char *peer)
+{
+    conn *c = calloc(1, sizeof *c);
+    if (!c)
+        return NULL;
+    c->id = ++C.next_id;
+    c->fd = fd;
+    c->is_unix = is_unix;
+    c->upload_fd = -1;
+    c->state = C_HANDSHAKE;
+    c->created_ms = c->last_rx_ms = jobs_now_ms();
+    snprintf(c->owner, sizeof c->owner, "%s", owner);
+    snprintf(c->peer, sizeof c->peer, "%s", peer);
+    proto_buf_init(&c->out, PROTO_MAX_OUTPUT_BYTES);
+    if (!is_unix) {
+        int one = 1;
+        setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    }
+    c->armed = EPOLLIN;
+    struct epoll_event ev = {.events = EPOLLIN, .data.ptr = c};
+    if (epoll_ctl(C.ep, EPOLL_CTL_ADD, fd, &ev) < 0) {
+        log_warn("epoll_ctl");
+        free(c);
+        return NULL;
+    }
+    c->next = C.list;
+    C.list = c;
+    C.n++;
+    return c;
+}
+
+void conn_free(conn *c)
+{
+    conn **p = &C.list;
+    while (*p && *p != c)
+        p = &(*p)->next;
+    if (!*p)
+        return;
+    *p = c->next;
+    C.n--;
+    C.out_total -= proto_buf_size(&c->out);
+    epoll_ctl(C.ep, EPOLL_CTL_DEL, c->fd, NULL);
+    close(c->fd);
+    conn_close_fds(c->fds, c->nfds);
+    proto_buf_free(&c->out);
+    free(c->rbuf);
+    free(c);
+}
+
+conn *conn_first(void)
+{
+    return C.list;
+}
+
+conn *conn_by_id(uint64_t id)
+{
+    for (conn *c = C.list; c; c = c->next)
+        if (c->id == id)
+            return c;
+    return NULL;
+}
+
+int conn_is_live(const conn *x)
+{
+    for (const conn *c = C.list; c; c = c->next)
+        if (c == x)
+            return 1;
+    return 0;
+}
+
+int conn_count(void)
+{
+    return C.n;
+}
+
+int conn_count_owner(const char *owner)
+{
+    int n = 0;
+    for (const conn *c = C.list; c; c = c->next)
+        n += !strcmp(c->owner, owner);
+    return n;
+}
+
+uint32_t conn_parked_fds(void)
+{
+    uint32_t n = 0;
+    for (const conn *c = C.list; c; c = c->next)
+        n += c->nfds;
+    return n;
+}
+
+void conn_close_fds(const int *fds, uint32_t n)
+{
+    for (uint32_t i = 0; i < n; i++)
+        close(fds[i]);
+}
+
+/* --- input ------------------------------------------------------------ */
+
+/*
+ * recv into c->rbuf; on the Unix socket also the file descriptors that
+ * come along (SCM_RIGHTS), kept with the offset in the input where they
+ * came for the frame they belong to. More than a SUBMIT can claim, a
+ * second set before the first found its frame, or more than the daemon
+ * keeps for all connections together is the peer's fault: they are
+ * closed and the connection ends (-2).
+ */
+ssize_t conn_recv(conn *c)
+{
+    if (!c->is_unix)
+        return recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
+    union {
+        char buf[CMSG_SPACE(sizeof(int) * PROTO_MAX_ATTACHMENTS)];
+        struct cmsghdr align;
+    } u;
+    struct iovec iov = {c->rbuf + c->rlen, c->rcap - c->rlen};
+    struct msghdr mh = {.msg_iov = &iov, .msg_iovlen = 1,
+                        .msg_control = u.buf, .msg_controllen = sizeof u.buf};
+    ssize_t r = recvmsg(c->fd, &mh, MSG_CMSG_CLOEXEC);
+    if (r < 0)
+        return r;
+    const char *why = (mh.msg_flags & MSG_CTRUNC) ?
+        "more file descriptors than a SUBMIT has attachments" : NULL;
+    int got[PROTO_MAX_ATTACHMENTS];
+    uint32_t ngot = 0;
+    for (struct cmsghdr *cm = CMSG_FIRSTHDR(&mh); cm; cm = CMSG_NXTHDR(&mh, cm)) {
+        if (cm->cmsg_level != SOL_SOCKET || cm->cmsg_type != SCM_RIGHTS)
+            continue;
+        size_t n = (cm->cmsg_len - CMSG_LEN(0)) / sizeof(int);
+        const unsigned char *p = CMSG_DATA(cm);
+        for (size_t i = 0; i < n; i++) {
+            int fd;
+            memcpy(&fd, p + i * sizeof fd, sizeof fd);
+            if (ngot < PROTO_MAX_ATTACHMENTS) {
+                got[ngot++] = fd;
+            } else {
+                close(fd);
+                why = "more file descriptors than a SUBMIT has attachments";
+            }
+        }
+    }
+    if (ngot && !why && c->nfds)
+        why = "file descriptors for a second frame before the first came whole";
+    uint16_t code = PROTO_E_BAD_REQUEST;
+    if (ngot && !why && conn_parked_fds() + ngot > PROTO_MAX_PARKED_FDS) {
+        why = "the server holds too many passed files now; try again later";
+        code = PROTO_E_BUSY;
+    }
+    if (why) {
+        conn_close_fds(got, ngot);
+        conn_fatal(c, 0, code, why);
+        return -2;
+    }
+    if (ngot) {
+        memcpy(c->fds, got, ngot * sizeof *got);
+        c->nfds = ngot;
+        c->fds_at = c->rx_total + (uint64_t)r;
+    }
+    return r;
+}
+
+/* --- output ----------------------------------------------------------- */
+
+/* Output past which a connection's requests are not read (conn_reading). */
+int conn_reading(const conn *c)
+{
+    return proto_buf_size(&c->out) < PROTO_OUTPUT_SOFT_BYTES;
+}
+
+int conn_stream_room(const conn *c)
+{
+    return proto_buf_size(&c->out) < PROTO_STREAM_LOW_WATER &&
+           C.out_total < C.budget;
+}
+
+size_t conn_output_total(void)
+{
+    return C.out_total;
+}
+
+/* The epoll events c needs now: input while its output is below the soft
+ * limit (or while it drains after a fatal error), output while any is
+ * pending. */
+static void arm(conn *c)
+{
+    int want = (c->drain_ms || conn_reading(c) ? EPOLLIN : 0) |
+               (proto_buf_size(&c->out) > 0 ? EPOLLOUT : 0);
+    if (want == c->armed)
+        return;
+    struct epoll_event ev = {.events = (uint32_t)want, .data.ptr = c};
+    if (epoll_ctl(C.ep, EPOLL_CTL_MOD, c->fd, &ev) == 0)
+        c->armed = want;
+}
+
+/* Big buffers of an idle connection go back to the allocator (and, being
+ * above the mmap threshold server.c sets, to the system). */
+#define IDLE_BUF_KEEP   (64u * 1024u)
+
+int conn_flush(conn *c)
+{
+    size_t before = proto_buf_size(&c->out);
+    int dead = 0;
+    while (proto_buf_size(&c->out) > 0) {
+        ssize_t w = send(c->fd, proto_buf_pending(&c->out),
+                         proto_buf_size(&c->out), MSG_NOSIGNAL);
+        if (w < 0) {
+            if (errno == EINTR)
+                continue;
+            if (errno != EAGAIN && errno != EWOULDBLOCK)
+                dead = 1;
+            break;
+        }
+        proto_buf_consume(&c->out, (size_t)w);
+        c->stall_written += (uint64_t)w;
+    }
+    size_t left = proto_buf_size(&c->out);
+    C.out_total -= before - left;
+    if (dead)
+        return -1;
+    /* the stall clock: restarted by real progress, not by a trickle */
+    if (left == 0) {
+        c->stall_ms = 0;
+        if (c->out.cap > IDLE_BUF_KEEP)
+            proto_buf_free(&c->out);
+    } else if (!c->stall_ms || c->stall_written >= PROTO_STALL_PROGRESS_BYTES) {
+        c->stall_ms = jobs_now_ms();
+        c->stall_written = 0;
+    }
+    arm(c);
+    return 0;
+}
+
+void conn_trim_input(conn *c)
+{
+    if (c->rlen == 0 && c->rcap > IDLE_BUF_KEEP) {
+        free(c->rbuf);
+        c->rbuf = NULL;
+        c->rcap = 0;
+    }
+}
+
+int conn_send(conn *c, proto_msg *m)
+{
+    proto_err err;
+    size_t before = proto_buf_size(&c->out);
+    int rc = proto_encode(&c->out, m, &err);
+    C.out_total += proto_buf_size(&c->out) - before;
+    if (rc < 0) {
+        log_warnx("%s: cannot queue %s (%s); closing", c->peer,
+                  proto_type_name(m->type), err.msg);
+        c->closing = 1;
+        return -1;
+    }
+    return 0;
+}
+
+void conn_send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e)
+{
+    proto_msg m = {.type = PROTO_ERROR, .tag = tag};
+    m.u.error.job_id = job_id;
+    m.u.error.code = e->code;
+    m.u.error.fatal = e->fatal;
+    m.u.error.message = proto_str_from(e->msg);
+    conn_send(c, &m);
+    if (e->fatal)
+        c->closing = 1;
+}
+
+void conn_send_error(conn *c, uint32_t tag, uint64_t job_id, uint16_t code,
+                     const char *msg)
+{
+    proto_err e;
+    proto_err_set(&e, code, "%s", msg);
+    conn_send_err(c, tag, job_id, &e);
+}
+
+void conn_fatal(conn *c, uint32_t tag, uint16_t code, const char *msg)
+{
+    proto_err e;
+    proto_err_set(&e, code, "%s", msg);
+    e.fatal = 1;
+    conn_send_err(c, tag, 0, &e);
+}
+

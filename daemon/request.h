@@ -1,0 +1,17 @@
+/*
+ * request.h -- a connection's frames and the requests they carry
+ * (request.c). Internal to daemon/; event loop thread only.
+ */
+#ifndef TESSERA_REQUEST_H
+#define TESSERA_REQUEST_H
+
+#include "daemon/conn.h"
+
+/* The default tile side for a SUBMIT that leaves it 0 (config "tile"). */
+void request_configure(int tile);
+
+/* Takes every whole frame out of c's receive buffer and handles it; stops
+ * early once c is closing. */
+void request_input(conn *c);
+
+#endif
