@@ -285,7 +285,9 @@ int conn_flush(conn *c)
     /* the stall clock: restarted by real progress, not by a trickle */
     if (left == 0) {
         c->stall_ms = 0;
-        if (c->out.cap > IDLE_BUF_KEEP)
+        /* a stream's buffer stays (it is refilled at once, and bounded by
+         * the low-water mark); a big reply's goes */
+        if (c->out.cap > IDLE_BUF_KEEP && c->nstreams == 0)
             proto_buf_free(&c->out);
     } else if (!c->stall_ms || c->stall_written >= PROTO_STALL_PROGRESS_BYTES) {
         c->stall_ms = jobs_now_ms();
@@ -297,7 +299,8 @@ int conn_flush(conn *c)
 
 void conn_trim_input(conn *c)
 {
-    if (c->rlen == 0 && c->rcap > IDLE_BUF_KEEP) {
+    /* most connections are idle most of the time: 64 KiB each adds up */
+    if (c->rlen == 0 && c->rcap > 0) {
         free(c->rbuf);
         c->rbuf = NULL;
         c->rcap = 0;
@@ -310,6 +313,7 @@ int conn_send(conn *c, proto_msg *m)
     size_t before = proto_buf_size(&c->out);
     int rc = proto_encode(&c->out, m, &err);
     C.out_total += proto_buf_size(&c->out) - before;
+    c->tx_queued += proto_buf_size(&c->out) - before;
     if (rc < 0) {
         log_warnx("%s: cannot queue %s (%s); closing", c->peer,
                   proto_type_name(m->type), err.msg);

@@ -71,6 +71,8 @@ typedef struct conn {
     int64_t created_ms, last_rx_ms;
     int64_t stall_ms;           /* output pending and no progress since */
     uint64_t stall_written;     /* bytes written since stall_ms */
+    uint64_t tx_queued;         /* bytes ever queued for output */
+    int again;                  /* the event loop pumps it again at once */
     int64_t upload_start_ms;    /* READY sent */
     struct conn *next;
 } conn;
@@ -133,7 +135,7 @@ int conn_stream_room(const conn *c);
 /* Pending output of all connections, bytes. */
 size_t conn_output_total(void);
 
-/* Frees c's receive buffer if it is big and empty. */
+/* Frees c's receive buffer if it is empty. */
 void conn_trim_input(conn *c);
 
 /* Queues m on c. A message that does not fit the output cap means the

@@ -206,6 +206,9 @@ static job *job_new(const spool_meta *m, char *err, size_t errlen)
         return NULL;
     }
     j->m.rays = rays;
+    /* no descriptor until a worker appends to it (running jobs hold one
+     * each), and none again once it has ended */
+    spool_tiles_park(j->tiles);
     return j;
 }
 
@@ -647,6 +650,7 @@ static void *worker_main(void *arg)
             drop = j->scene;
             j->scene = NULL;
         }
+        int park = save && !active(j) && j->ninflight == 0;
         if (save || drop) {
             pthread_mutex_unlock(&J.lock);
             if (done) {
@@ -659,6 +663,8 @@ static void *worker_main(void *arg)
                 save_meta(j);
             if (save && !active(j))
                 drop_upload(j);     /* it ended here: done or failed */
+            if (park)
+                spool_tiles_park(j->tiles);
             rt_scene_free(drop);
             pthread_mutex_lock(&J.lock);
         }
@@ -1353,8 +1359,14 @@ int jobs_expire(int64_t now_ms)
     int64_t keep_ms = (int64_t)J.cfg.retention_s * 1000;
     for (job **p = &J.head; *p;) {
         job *j = *p;
-        if (active(j) || j->loading || j->ninflight ||
-            now_ms - j->m.finished_ms < keep_ms) {
+        if (active(j) || j->loading || j->ninflight) {
+            p = &j->next;
+            continue;
+        }
+        if (now_ms - j->m.finished_ms < keep_ms) {
+            /* ended: its tile log holds no descriptor while it waits */
+            if (j->tiles && !spool_tiles_parked(j->tiles))
+                spool_tiles_park(j->tiles);
             p = &j->next;
             continue;
         }

@@ -71,6 +71,7 @@ static struct {
     int modbus_fd;              /* passed by systemd, or -1 */
     int stopping;
     int trim;                   /* memory was freed: give it back */
+    int again;                  /* a connection has c->again set */
     spool *sp;
 } S;
 
@@ -93,11 +94,27 @@ static void conn_pump(conn *c, int64_t now)
         request_input(c);
         conn_trim_input(c);
     }
-    if (!c->closing)
+    /* Streams refill the output to their low-water mark; while the socket
+     * takes all of it at once, refill again (a fast reader would otherwise
+     * wait for the next event), a few rounds a turn so one fast reader
+     * cannot keep the loop to itself. */
+    int dead = 0, round;
+    c->again = 0;
+    for (round = 0; round < 16 && !c->closing && c->nstreams; round++) {
+        uint64_t queued = c->tx_queued;
         for (int k = 0; k < c->nstreams;)
             if (!stream_pump(c, k, now))
                 k++;
-    if (conn_flush(c) < 0) {
+        if ((dead = conn_flush(c) < 0))
+            break;
+        if (proto_buf_size(&c->out) > 0 || c->tx_queued == queued)
+            break;      /* EPOLLOUT will call again, or nothing is new */
+    }
+    if (round == 16) {
+        c->again = 1;   /* more to send: the loop comes back at once */
+        S.again = 1;
+    }
+    if (dead || conn_flush(c) < 0) {
         conn_close(c, "write failed");
     } else if (c->closing && proto_buf_size(&c->out) == 0 && !c->drain_ms) {
         /* half-close and keep reading a moment: closing with unread input
@@ -535,6 +552,8 @@ int server_run(const config *cfg, server_reload_fn reload)
             int64_t left = S.wake_rearm_ms - jobs_now_ms();
             timeout = left <= 0 ? 0 : left < TICK_MS ? (int)left : TICK_MS;
         }
+        if (S.again)
+            timeout = 0;
         int n = epoll_wait(S.ep, evs, 64, timeout);
         if (n < 0 && errno != EINTR) {
             log_warn("epoll_wait");
@@ -577,6 +596,15 @@ int server_run(const config *cfg, server_reload_fn reload)
             }
         }
         int64_t now = jobs_now_ms();
+        if (S.again) {
+            /* fast readers whose turn ended with more to send */
+            S.again = 0;
+            for (conn *c = conn_first(), *cn; c; c = cn) {
+                cn = c->next;
+                if (c->again)
+                    conn_pump(c, now);
+            }
+        }
         if (!S.wake_armed && now >= S.wake_rearm_ms)
             wake_arm(1, 0);     /* events since then fire at once */
         if (now - last_tick >= TICK_MS) {

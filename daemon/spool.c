@@ -46,6 +46,9 @@
 #define POOL_FILES 4
 #define POOL_BYTES (1024ull * 1024 * 1024)
 
+/* Read-only descriptors of ended jobs' tile logs kept open at once. */
+#define SPOOL_TILE_FDS  8
+
 struct spool {
     char dir[PATH_MAX];
     int lock_fd;                    /* DIR/lock, flock()ed for our life */
@@ -54,10 +57,19 @@ struct spool {
     unsigned upload_seq, pool_seq;
     unsigned npool;
     struct { unsigned seq; uint64_t size; } pool[POOL_FILES];
+    /* Tile logs of ended jobs hold no descriptor (spool_tiles_park); the
+     * few being read now share this cache of read-only ones, the least
+     * recently used closed first. */
+    pthread_mutex_t fd_lock;
+    struct { spool_tiles *t; int fd; uint64_t used; } fdc[SPOOL_TILE_FDS];
+    uint64_t fd_clock;
 };
 
 struct spool_tiles {
-    int fd;
+    spool *sp;
+    uint64_t id;
+    int fd;                         /* -1 while parked */
+    int parked;                     /* ended: reads go through sp->fdc */
     pthread_mutex_t lock;
     uint32_t ntiles, present;
     uint64_t end;                   /* append position */
@@ -297,6 +309,7 @@ spool *spool_open(const char *dir, int *busy, char *err, size_t errlen)
     sp->lock_fd = -1;
     pthread_mutex_init(&sp->id_lock, NULL);
     pthread_mutex_init(&sp->pool_lock, NULL);
+    pthread_mutex_init(&sp->fd_lock, NULL);
     snprintf(p, sizeof p, "%s/jobs", dir);
     if (mkdir_p(p) < 0) {
         snprintf(err, errlen, "%s: %s", p, strerror(errno));
@@ -316,8 +329,12 @@ spool *spool_open(const char *dir, int *busy, char *err, size_t errlen)
 fail:
     if (sp->lock_fd >= 0)
         close(sp->lock_fd);
+    for (int k = 0; k < SPOOL_TILE_FDS; k++)
+        if (sp->fdc[k].t)
+            close(sp->fdc[k].fd);
     pthread_mutex_destroy(&sp->id_lock);
     pthread_mutex_destroy(&sp->pool_lock);
+    pthread_mutex_destroy(&sp->fd_lock);
     free(sp);
     return NULL;
 }
@@ -328,8 +345,12 @@ void spool_close(spool *sp)
         return;
     if (sp->lock_fd >= 0)
         close(sp->lock_fd);         /* the flock goes with it */
+    for (int k = 0; k < SPOOL_TILE_FDS; k++)
+        if (sp->fdc[k].t)
+            close(sp->fdc[k].fd);
     pthread_mutex_destroy(&sp->id_lock);
     pthread_mutex_destroy(&sp->pool_lock);
+    pthread_mutex_destroy(&sp->fd_lock);
     free(sp);
 }
 
@@ -699,11 +720,16 @@ spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
     if (!t)
         goto oom;
     t->fd = -1;
+    t->sp = sp;
+    t->id = id;
     t->ntiles = ntiles;
     t->off = calloc(ntiles, sizeof *t->off);
     t->len = calloc(ntiles, sizeof *t->len);
-    if (!t->off || !t->len)
+    if (!t->off || !t->len) {
+        free(t->off);
+        t->off = NULL;              /* no lock to destroy */
         goto oom;
+    }
     pthread_mutex_init(&t->lock, NULL);
     t->fd = open(p, O_RDWR | O_CREAT | O_CLOEXEC, 0600);
     if (t->fd < 0) {
@@ -757,14 +783,78 @@ fail:
     return NULL;
 }
 
+/* Drops t's descriptor from the cache, if it has one there. */
+static void fdc_forget(spool_tiles *t)
+{
+    spool *sp = t->sp;
+    pthread_mutex_lock(&sp->fd_lock);
+    for (int k = 0; k < SPOOL_TILE_FDS; k++)
+        if (sp->fdc[k].t == t) {
+            close(sp->fdc[k].fd);
+            sp->fdc[k].t = NULL;
+        }
+    pthread_mutex_unlock(&sp->fd_lock);
+}
+
+/* A read-only descriptor of parked t from the cache, opened (and the least
+ * recently used one closed) if it has none: -1 with errno on failure. The
+ * descriptor stays valid until the cache's next miss, so the caller holds
+ * sp->fd_lock while using it. */
+static int fdc_get(spool_tiles *t)
+{
+    spool *sp = t->sp;
+    int victim = 0;
+    for (int k = 0; k < SPOOL_TILE_FDS; k++) {
+        if (sp->fdc[k].t == t) {
+            sp->fdc[k].used = ++sp->fd_clock;
+            return sp->fdc[k].fd;
+        }
+        if (!sp->fdc[k].t || (sp->fdc[victim].t &&
+                              sp->fdc[k].used < sp->fdc[victim].used))
+            victim = k;
+    }
+    char p[PATH_MAX + 48];
+    snprintf(p, sizeof p, "%s/jobs/%" PRIu64 "/tiles", sp->dir, t->id);
+    int fd = open(p, O_RDONLY | O_CLOEXEC);
+    if (fd < 0)
+        return -1;
+    if (sp->fdc[victim].t)
+        close(sp->fdc[victim].fd);
+    sp->fdc[victim].t = t;
+    sp->fdc[victim].fd = fd;
+    sp->fdc[victim].used = ++sp->fd_clock;
+    return fd;
+}
+
+void spool_tiles_park(spool_tiles *t)
+{
+    pthread_mutex_lock(&t->lock);
+    if (t->fd >= 0) {
+        close(t->fd);
+        t->fd = -1;
+    }
+    t->parked = 1;
+    pthread_mutex_unlock(&t->lock);
+}
+
+int spool_tiles_parked(spool_tiles *t)
+{
+    pthread_mutex_lock(&t->lock);
+    int p = t->parked;
+    pthread_mutex_unlock(&t->lock);
+    return p;
+}
+
 void spool_tiles_close(spool_tiles *t)
 {
     if (!t)
         return;
-    if (t->fd >= 0) {
+    if (t->parked)
+        fdc_forget(t);
+    if (t->fd >= 0)
         close(t->fd);
+    if (t->off)
         pthread_mutex_destroy(&t->lock);
-    }
     free(t->off);
     free(t->len);
     free(t);
@@ -809,6 +899,18 @@ int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,
         pthread_mutex_unlock(&t->lock);
         return 0;
     }
+    if (t->fd < 0) {                /* parked, and rendering again */
+        char p[PATH_MAX + 48];
+        snprintf(p, sizeof p, "%s/jobs/%" PRIu64 "/tiles", t->sp->dir, t->id);
+        t->fd = open(p, O_RDWR | O_CLOEXEC);
+        if (t->fd < 0) {
+            snprintf(err, errlen, "tile log: %s", strerror(errno));
+            pthread_mutex_unlock(&t->lock);
+            return -1;
+        }
+        t->parked = 0;
+        fdc_forget(t);
+    }
     uint64_t at = t->end;
     struct iovec_like { const void *p; size_t n; } parts[2] = {{hdr, TILE_HDR}, {chunk, len}};
     uint64_t pos = at;
@@ -840,19 +942,11 @@ int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,
     return 0;
 }
 
-int64_t spool_tiles_read(spool_tiles *t, uint32_t i, uint8_t *buf, size_t cap)
+static int64_t pread_all(int fd, uint8_t *buf, uint32_t len, uint64_t off)
 {
-    if (i >= t->ntiles)
-        return -1;
-    pthread_mutex_lock(&t->lock);
-    uint64_t off = t->off[i];
-    uint32_t len = t->len[i];
-    pthread_mutex_unlock(&t->lock);
-    if (!off || len > cap)
-        return -1;
     size_t got = 0;
     while (got < len) {
-        ssize_t r = pread(t->fd, buf + got, len - got, (off_t)(off + got));
+        ssize_t r = pread(fd, buf + got, len - got, (off_t)(off + got));
         if (r < 0 && errno == EINTR)
             continue;
         if (r <= 0)
@@ -862,7 +956,44 @@ int64_t spool_tiles_read(spool_tiles *t, uint32_t i, uint8_t *buf, size_t cap)
     return (int64_t)len;
 }
 
+int64_t spool_tiles_read(spool_tiles *t, uint32_t i, uint8_t *buf, size_t cap)
+{
+    if (i >= t->ntiles)
+        return -1;
+    pthread_mutex_lock(&t->lock);
+    uint64_t off = t->off[i];
+    uint32_t len = t->len[i];
+    int64_t n = -1;
+    if (off && len <= cap) {
+        if (!t->parked) {
+            /* appends go on under the lock; a read of a written record
+             * needs none, but the descriptor must stay while it runs */
+            n = pread_all(t->fd, buf, len, off);
+        } else {
+            pthread_mutex_lock(&t->sp->fd_lock);
+            int fd = fdc_get(t);
+            if (fd >= 0)
+                n = pread_all(fd, buf, len, off);
+            pthread_mutex_unlock(&t->sp->fd_lock);
+        }
+    }
+    pthread_mutex_unlock(&t->lock);
+    return n;
+}
+
 int spool_tiles_sync(spool_tiles *t)
 {
-    return fdatasync(t->fd);
+    /* on a descriptor of its own: a park may close t's meanwhile, and the
+     * lock is not held through a slow flush (the event loop reads tiles) */
+    pthread_mutex_lock(&t->lock);
+    int parked = t->fd < 0;
+    int fd = parked ? -1 : fcntl(t->fd, F_DUPFD_CLOEXEC, 0);
+    pthread_mutex_unlock(&t->lock);
+    if (parked)
+        return 0;                   /* closed after its last sync */
+    if (fd < 0)
+        return -1;
+    int rc = fdatasync(fd);
+    close(fd);
+    return rc;
 }

@@ -116,6 +116,13 @@ spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
                               uint64_t *rays, char *err, size_t errlen);
 void spool_tiles_close(spool_tiles *t);
 
+/* An ended job's log: its descriptor is closed, and reads open the file
+ * on demand (a few stay open, shared by all parked logs), so that finished
+ * jobs waiting for their retention hold no descriptor. An append reopens
+ * it for writing. Call only while nothing appends. */
+void spool_tiles_park(spool_tiles *t);
+int spool_tiles_parked(spool_tiles *t);
+
 /* Empties job id's tile log (its tiles are to be rendered again): 0, or
  * -1 with err set. The log must not be open. */
 int spool_tiles_discard(spool *sp, uint64_t id, char *err, size_t errlen);

@@ -1,0 +1,100 @@
+#!/bin/sh
+# bounds.sh -- one peer cannot spend what the others need: descriptors,
+# connections, output memory, stream memory. Each attack runs against the
+# real daemon with a legitimate user beside it, and the daemon's memory must
+# come back after it (tests/it/bounds.py does the attacks). Memory figures
+# mean little under ASan, so that build skips the RSS attacks.
+. tests/lib.sh
+
+TESSERA="$B/tessera"
+PY=python3
+
+bounds_py() {
+    $PY tests/it/bounds.py "$@" --server "$D_ADDR" --pid "$D_PID" \
+        --tessera "$TESSERA" --tmp "$T_TMP" >"$T_TMP/bounds.out" 2>&1
+    _rc=$?
+    cat "$T_TMP/bounds.out" >&2
+    [ $_rc -eq 0 ]
+}
+
+daemon_fds() { ls "/proc/$D_PID/fd" | wc -l; }
+
+# --- descriptors: 300 jobs under a limit of 256 descriptors -------------
+# Ended jobs hold no descriptor (their tile logs are opened when read), so
+# the daemon serves job 300 as it served job 1, and again after a restart.
+D_SPOOL=$T_TMP/spool-fds
+(
+    ulimit -n 256 || exit 1
+    start_daemon --threads 1 || exit 1
+    echo "$D_PID $D_ADDR" >"$T_TMP/fds.daemon"
+    wait "$D_PID"
+) &
+FDS_SH=$!
+wait_grep . "$T_TMP/fds.daemon" || fail "daemon with 256 descriptors did not start"
+read -r D_PID D_ADDR <"$T_TMP/fds.daemon"
+TESSERA_SERVER=$T_TMP/tesserad.sock; export TESSERA_SERVER
+check "the daemon runs with a limit of 256 descriptors" sh -c \
+    "grep -q '^Max open files *256 ' /proc/$D_PID/limits"
+_n=0; _bad=0
+while [ $_n -lt 300 ]; do
+    _n=$((_n + 1))
+    if ! "$TESSERA" -q submit scenes/tiny.json -o "$T_TMP/t.exr" 2>"$T_TMP/fds.err"; then
+        _bad=$_n; break
+    fi
+done
+if [ "$_bad" -eq 0 ]; then ok; else
+    fail "job $_bad of 300 under a 256-descriptor limit: $(cat "$T_TMP/fds.err")"; fi
+_fds=$(daemon_fds)
+check "300 ended jobs hold no descriptor ($_fds open)" test "$_fds" -lt 64
+check "fetch job 1 of 300 (its log opened on demand)" \
+    "$TESSERA" -q fetch 1 -o "$T_TMP/f1.exr"
+check "job 1 fetched is the image job 300 wrote" cmp "$T_TMP/f1.exr" "$T_TMP/t.exr"
+kill "$D_PID"; wait "$FDS_SH"
+(
+    ulimit -n 256 || exit 1
+    start_daemon --threads 1 || exit 1
+    echo "$D_PID $D_ADDR" >"$T_TMP/fds.daemon2"
+    wait "$D_PID"
+) &
+FDS_SH=$!
+wait_grep . "$T_TMP/fds.daemon2" || fail "restart with 256 descriptors"
+read -r D_PID D_ADDR <"$T_TMP/fds.daemon2"
+_fds=$(daemon_fds)
+check "after a restart, 300 recovered jobs hold no descriptor ($_fds open)" \
+    test "$_fds" -lt 64
+check "a new job after the restart, limit 256" \
+    "$TESSERA" -q submit scenes/tiny.json -o "$T_TMP/t2.exr"
+kill "$D_PID"; wait "$FDS_SH"
+unset D_SPOOL
+
+# --- connections: the per-owner cap and the reserve for owners of jobs -----
+cat >"$T_TMP/reserve.conf" <<EOF
+max_connections = 8
+max_connections_per_owner = 4
+connection_reserve = 2
+EOF
+D_SPOOL=$T_TMP/spool-reserve
+start_daemon --config "$T_TMP/reserve.conf" || { fail "daemon start"; finish bounds; exit 1; }
+check "strangers cannot lock the owner of a job out (bounds.py reserve)" bounds_py reserve
+stop_daemon
+unset D_SPOOL
+
+if [ -n "${TESSERA_SAN:-}" ] || echo "$B" | grep -q san; then
+    echo "bounds: the memory attacks skipped under a sanitizer build"
+    finish bounds; exit
+fi
+
+# --- output memory and slow readers -----------------------------------------
+# many readers of one job from one address: the stream memory is the point
+cat >"$T_TMP/mem.conf" <<EOF
+max_connections = 400
+max_connections_per_owner = 300
+EOF
+start_daemon --config "$T_TMP/mem.conf" || { fail "daemon start"; finish bounds; exit 1; }
+TESSERA_SERVER=$D_ADDR; export TESSERA_SERVER
+check "warm-up job" "$TESSERA" -q submit scenes/tiny.json -o "$T_TMP/w.exr"
+check "4 connections that PING and never read (bounds.py pings)" bounds_py pings
+check "200 readers of a 256 MiB job that never read (bounds.py readers)" bounds_py readers
+stop_daemon
+
+finish bounds
