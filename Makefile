@@ -41,7 +41,7 @@ LIBS_SYSTEMD := -lsystemd
 
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
-              render/trace.c render/camera.c render/sphere.c
+              render/trace.c render/camera.c render/sphere.c render/meshfile.c
 EXRIO_SRC  := render/exrio.c render/exrrle.c render/preview.c render/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/stream.c \
@@ -86,7 +86,7 @@ $(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
 $(B)/tessera: $(CLIENT_OBJ) $(PROTO_OBJ) $(B)/libexrio.a
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)
 
-$(B)/mkmesh: $(B)/tools/mkmesh.o
+$(B)/mkmesh: $(B)/tools/mkmesh.o $(B)/render/meshfile.o
 	$(CC) $(LDFLAGS) -o $@ $^ -lm
 
 $(B)/tests/exrcheck: $(B)/tests/exrcheck.o $(B)/libexrio.a
@@ -125,9 +125,9 @@ check-san:
 	sh tests/run.sh build-san
 
 # bench/: the Embree probe and the mesh converter for POV-Ray
-$(B)/bench-probe: $(B)/bench/probe.o $(B)/render/sphere.o
+$(B)/bench-probe: $(B)/bench/probe.o $(B)/render/sphere.o $(B)/render/meshfile.o
 	$(CC) $(LDFLAGS) -o $@ $^ -lembree3 -ljansson -lm
-$(B)/bench-tmsh2pov: $(B)/bench/tmsh2pov.o
+$(B)/bench-tmsh2pov: $(B)/bench/tmsh2pov.o $(B)/render/meshfile.o
 	$(CC) $(LDFLAGS) -o $@ $^
 
 bench: deps

@@ -26,12 +26,14 @@
  * and best rays per second and the hit count (equal across modes: a check
  * that every mode traced the same rays).
  *
- * Owns nothing of Tessera's but its sphere test: it reads the files
- * itself and measures Embree. The sphere is Tessera's user geometry
+ * Owns nothing of Tessera's: it reads the scene JSON itself and measures
+ * Embree. It borrows two pieces of the renderer: the mesh file reader
+ * (render/meshfile.c), and the sphere, Tessera's user geometry
  * (render/sphere.c), as in the renderer; Embree's own sphere points would
  * cost every packet ~30 ns a ray and make the ceiling a floor.
  */
 #include <errno.h>
+#include <fcntl.h>
 #include <math.h>
 #include <pmmintrin.h>
 #include <pthread.h>
@@ -41,6 +43,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
 #include <xmmintrin.h>
@@ -48,6 +52,7 @@
 #include <embree3/rtcore.h>
 #include <jansson.h>
 
+#include "render/meshfile.h"
 #include "render/rt.h"
 
 #define PROBE_MAX_THREADS 256
@@ -153,42 +158,45 @@ static void camera_setup(json_t *c, camera *cam)
                                 num(c, "lens", 50));
 }
 
-/* Reads a TSRMESH1 file into a new triangle geometry, vertices moved by t. */
+/* Reads a TSRMESH1 file into a new triangle geometry, vertices moved by t.
+ * Tessera's reader (render/meshfile.c) checks it; the normals are not kept,
+ * camera rays need none. */
 static RTCGeometry load_mesh(RTCDevice dev, const char *path, const double *t,
                              uint64_t *ntris)
 {
-    FILE *f = fopen(path, "rb");
-    unsigned char hdr[24];
-    uint32_t nv, nt, flags;
+    int fd = open(path, O_RDONLY | O_CLOEXEC);
+    struct stat st;
+    const void *b = "";
+    size_t size = 0;
+    meshfile_info info;
+    char why[MESHFILE_ERR_MAX];
 
-    if (!f)
+    if (fd < 0 || fstat(fd, &st) != 0)
         die("cannot open %s", path);
-    if (fread(hdr, 1, 24, f) != 24 || memcmp(hdr, "TSRMESH1", 8) != 0)
-        die("%s: not a TSRMESH1 mesh", path);
-    memcpy(&nv, hdr + 8, 4);        /* little-endian host assumed (x86) */
-    memcpy(&nt, hdr + 12, 4);
-    memcpy(&flags, hdr + 16, 4);
+    if (st.st_size > 0) {
+        size = (size_t)st.st_size;
+        b = mmap(NULL, size, PROT_READ, MAP_PRIVATE, fd, 0);
+        if (b == MAP_FAILED)
+            die("%s: cannot map: %s", path, strerror(errno));
+    }
+    close(fd);
+    if (meshfile_check(b, size, &info, why, sizeof why) < 0)
+        die("%s: %s", path, why);
     RTCGeometry g = rtcNewGeometry(dev, RTC_GEOMETRY_TYPE_TRIANGLE);
     float *pos = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_VERTEX, 0,
-                                         RTC_FORMAT_FLOAT3, 12, nv);
+                                         RTC_FORMAT_FLOAT3, 12, info.nverts);
     uint32_t *idx = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0,
-                                            RTC_FORMAT_UINT3, 12, nt);
+                                            RTC_FORMAT_UINT3, 12, info.ntris);
     if (!pos || !idx)
         die("%s: out of memory", path);
-    if (fread(pos, 12, nv, f) != nv)
-        die("%s: short read", path);
-    if ((flags & 1) && fseek(f, 12L * nv, SEEK_CUR) != 0)
-        die("%s: short file", path);
-    if (fread(idx, 12, nt, f) != nt)
-        die("%s: short read", path);
-    fclose(f);
-    for (uint32_t i = 0; i < nt * 3u; i++)
-        if (idx[i] >= nv)
-            die("%s: vertex index out of range", path);
-    for (uint32_t i = 0; i < nv; i++)
+    if (meshfile_decode(b, &info, pos, NULL, idx, why, sizeof why) < 0)
+        die("%s: %s", path, why);
+    if (size)
+        munmap((void *)b, size);
+    for (uint32_t i = 0; i < info.nverts; i++)
         for (int k = 0; k < 3; k++)
             pos[3 * i + k] = (float)(pos[3 * i + k] + t[k]);
-    *ntris += nt;
+    *ntris += info.ntris;
     return g;
 }
 

@@ -11,8 +11,9 @@
  * triangles Tessera does. Without normals in the file, normal_vectors is
  * left out and POV-Ray shades with face normals, as Tessera does.
  *
- * Used by bench/run.sh only; it checks the header and the length, not every
- * index (Tessera's loader is the validating one).
+ * Used by bench/run.sh only. The file is read and checked by Tessera's own
+ * reader (render/meshfile.c), so it converts exactly the meshes Tessera
+ * renders and refuses the others with the renderer's message.
  */
 #include <errno.h>
 #include <stdint.h>
@@ -20,20 +21,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-static uint32_t get_u32(const unsigned char *p)
-{
-    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 |
-           (uint32_t)p[3] << 24;
-}
-
-static float get_f32(const unsigned char *p)
-{
-    uint32_t v = get_u32(p);
-    float f;
-
-    memcpy(&f, &v, sizeof f);
-    return f;
-}
+#include "render/meshfile.h"
 
 /* Reads the whole file; returns a malloc'd buffer or NULL (message printed). */
 static unsigned char *slurp(const char *path, size_t *len)
@@ -69,13 +57,12 @@ fail:
     return NULL;
 }
 
-static void put_vectors(FILE *out, const char *what, const unsigned char *p,
+static void put_vectors(FILE *out, const char *what, const float *p,
                         uint32_t n)
 {
     fprintf(out, "  %s {\n    %u", what, n);
-    for (uint32_t i = 0; i < n; i++, p += 12)
-        fprintf(out, ",\n    <%.9g, %.9g, %.9g>", get_f32(p), get_f32(p + 4),
-                get_f32(p + 8));
+    for (uint32_t i = 0; i < n; i++, p += 3)
+        fprintf(out, ",\n    <%.9g, %.9g, %.9g>", p[0], p[1], p[2]);
     fprintf(out, "\n  }\n");
 }
 
@@ -84,6 +71,10 @@ int main(int argc, char **argv)
     const char *name = argc > 3 ? argv[3] : "Tessera_Mesh";
     unsigned char *buf;
     size_t len;
+    char why[MESHFILE_ERR_MAX];
+    meshfile_info info;
+    float *pos = NULL, *nrm = NULL;
+    uint32_t *idx = NULL;
     FILE *out;
     int rc = 1;
 
@@ -93,36 +84,35 @@ int main(int argc, char **argv)
     }
     if (!(buf = slurp(argv[1], &len)))
         return 1;
-    if (len < 24 || memcmp(buf, "TSRMESH1", 8) != 0) {
-        fprintf(stderr, "tmsh2pov: %s: not a TSRMESH1 mesh\n", argv[1]);
+    if (meshfile_check(buf, len, &info, why, sizeof why) < 0) {
+        fprintf(stderr, "tmsh2pov: %s: %s\n", argv[1], why);
         goto done;
     }
-    uint32_t nv = get_u32(buf + 8), nt = get_u32(buf + 12);
-    uint32_t flags = get_u32(buf + 16);
-    uint64_t want = 24 + 12ull * nv * (flags & 1 ? 2 : 1) + 12ull * nt;
-    if (flags > 1 || len != want) {
-        fprintf(stderr, "tmsh2pov: %s: expected %llu bytes with flags 0 or 1, "
-                "got %zu bytes, flags %u\n", argv[1], (unsigned long long)want,
-                len, flags);
+    uint32_t nv = info.nverts, nt = info.ntris;
+    pos = malloc(12 * (size_t)nv + 1);
+    nrm = info.normals ? malloc(12 * (size_t)nv + 1) : NULL;
+    idx = malloc(12 * (size_t)nt + 1);
+    if (!pos || !idx || (info.normals && !nrm)) {
+        fprintf(stderr, "tmsh2pov: %s: out of memory\n", argv[1]);
+        goto done;
+    }
+    if (meshfile_decode(buf, &info, pos, nrm, idx, why, sizeof why) < 0) {
+        fprintf(stderr, "tmsh2pov: %s: %s\n", argv[1], why);
         goto done;
     }
     if (!(out = fopen(argv[2], "w"))) {
         fprintf(stderr, "tmsh2pov: %s: %s\n", argv[2], strerror(errno));
         goto done;
     }
-    const unsigned char *pos = buf + 24;
-    const unsigned char *nrm = pos + 12ull * nv;
-    const unsigned char *idx = flags & 1 ? nrm + 12ull * nv : nrm;
-
     fprintf(out, "// written by tmsh2pov from %s: %u vertices, %u triangles\n"
             "#declare %s = mesh2 {\n", argv[1], nv, nt, name);
     put_vectors(out, "vertex_vectors", pos, nv);
-    if (flags & 1)
+    if (info.normals)
         put_vectors(out, "normal_vectors", nrm, nv);
     fprintf(out, "  face_indices {\n    %u", nt);
-    for (uint32_t i = 0; i < nt; i++, idx += 12)
-        fprintf(out, ",\n    <%u, %u, %u>", get_u32(idx), get_u32(idx + 4),
-                get_u32(idx + 8));
+    for (uint32_t i = 0; i < nt; i++)
+        fprintf(out, ",\n    <%u, %u, %u>", idx[3 * (size_t)i],
+                idx[3 * (size_t)i + 1], idx[3 * (size_t)i + 2]);
     fprintf(out, "\n  }\n}\n");
     int bad = ferror(out);
     if (fclose(out) != 0 || bad) {
@@ -132,6 +122,9 @@ int main(int argc, char **argv)
     }
     rc = 0;
 done:
+    free(pos);
+    free(nrm);
+    free(idx);
     free(buf);
     return rc;
 }

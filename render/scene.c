@@ -4,14 +4,15 @@
  *
  * It owns reading the format strictly (unknown keys, wrong types and
  * out-of-range values are errors), every limit check of limits.h that a
- * scene can hit, the binary TSRMESH1 mesh layout, and error messages of
- * the form "NAME:LINE:COL: json.path[3].key: expected ..., got ...".
+ * scene can hit, and error messages of the form
+ * "NAME:LINE:COL: json.path[3].key: expected ..., got ...".
  * Jansson keeps no positions of parsed values, so jsonloc.c re-scans the
  * (already valid) text along the JSON path of the offending value to find
  * its line and column. Only the first error is reported.
  *
- * It does not tessellate or transform geometry (shapes.c), read files (the
- * caller's resolve callback does), or build anything for Embree (build.c).
+ * It does not tessellate or transform geometry (shapes.c), decode binary
+ * mesh files (meshfile.c), read files (the caller's resolve callback
+ * does), or build anything for Embree (build.c).
  */
 #include <assert.h>
 #include <float.h>
@@ -25,6 +26,7 @@
 
 #include "jsonloc.h"
 #include "limits.h"
+#include "meshfile.h"
 #include "scene.h"
 #include "shapes.h"
 
@@ -1050,92 +1052,28 @@ static int obj_cone(pctx *p, json_t *o, shapes_xf *x, rt_object *obj)
     return tessellate(p, &s, x, obj);
 }
 
-static uint32_t rd_u32(const unsigned char *b)
-{
-    return (uint32_t)b[0] | (uint32_t)b[1] << 8 | (uint32_t)b[2] << 16 |
-           (uint32_t)b[3] << 24;
-}
-
-/* Little-endian float32 arrays into floats; counts non-finite ones. */
-static size_t rd_floats(const unsigned char *b, size_t n, float *out)
-{
-    size_t i, bad_count = 0;
-
-    for (i = 0; i < n; i++) {
-        uint32_t u = rd_u32(b + 4 * i);
-        memcpy(&out[i], &u, sizeof u);
-        bad_count += !isfinite(out[i]);
-    }
-    return bad_count;
-}
-
 /*
- * Decodes a TSRMESH1 file (b, size bytes; layout in scenes/README.md) into
- * obj's mesh in the local frame. Everything a peer announces is checked
- * before anything of that size is allocated.
+ * Decodes a TSRMESH1 file (b, size bytes; meshfile.c) into obj's mesh in
+ * the local frame. The header is checked, and the scene-wide totals, before
+ * anything of the size it announces is allocated.
  */
 static int load_tmsh(pctx *p, const char *fname, const unsigned char *b,
                      size_t size, rt_object *obj)
 {
-    uint32_t nv, nt, flags, i;
-    uint64_t want;
+    char why[MESHFILE_ERR_MAX];
+    meshfile_info info;
     rt_mesh *m = &obj->mesh;
-    const unsigned char *q;
 
-    if (size > RT_MAX_MESH_BYTES)
-        return fail(p, 0, "%s: expected at most %llu bytes, got %zu", fname,
-                    (unsigned long long)RT_MAX_MESH_BYTES, size);
-    if (size < 24 || memcmp(b, "TSRMESH1", 8) != 0)
-        return fail(p, 0, "%s: expected a TSRMESH1 mesh, got %s", fname,
-                    size < 24 ? "a file shorter than its header"
-                              : "another magic");
-    nv = rd_u32(b + 8);
-    nt = rd_u32(b + 12);
-    flags = rd_u32(b + 16);
-    if (flags & ~1u)
-        return fail(p, 0, "%s: expected flags 0 or 1, got %u", fname, flags);
-    if (rd_u32(b + 20) != 0)
-        return fail(p, 0, "%s: expected reserved field 0, got %u", fname,
-                    rd_u32(b + 20));
-    if (nv > RT_MAX_VERTICES)
-        return fail(p, 0, "%s: expected at most %u vertices, got %u", fname,
-                    RT_MAX_VERTICES, nv);
-    if (nt > RT_MAX_TRIANGLES)
-        return fail(p, 0, "%s: expected at most %u triangles, got %u", fname,
-                    RT_MAX_TRIANGLES, nt);
-    want = 24 + 12ull * nv * (flags & 1 ? 2 : 1) + 12ull * nt;
-    if (size != want)
-        return fail(p, 0, "%s: expected %llu bytes for %u vertices and %u "
-                    "triangles, got %zu", fname, (unsigned long long)want,
-                    nv, nt, size);
-    if (reserve(p, nv, nt) < 0)
+    if (meshfile_check(b, size, &info, why, sizeof why) < 0)
+        return fail(p, 0, "%s: %s", fname, why);
+    if (reserve(p, info.nverts, info.ntris) < 0)
         return -1;
     obj->kind = RT_OBJ_MESH;
-    if (shapes_mesh_alloc(m, nv, nt, flags & 1) < 0)
+    if (shapes_mesh_alloc(m, info.nverts, info.ntris, info.normals) < 0)
         return oom(p);
-    q = b + 24;
-    if (rd_floats(q, 3 * (size_t)nv, m->pos))
-        return fail(p, 0, "%s: expected finite positions, got NaN or "
-                    "infinity", fname);
-    q += 12 * (size_t)nv;
-    if (flags & 1) {
-        if (rd_floats(q, 3 * (size_t)nv, m->normals))
-            return fail(p, 0, "%s: expected finite normals, got NaN or "
-                        "infinity", fname);
-        for (i = 0; i < nv; i++) {
-            const float *n = m->normals + 3 * (size_t)i;
-            if (!(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] > 0.0f))
-                return fail(p, 0, "%s: expected nonzero normals, got a zero "
-                            "one at vertex %u", fname, i);
-        }
-        q += 12 * (size_t)nv;
-    }
-    for (i = 0; i < 3 * nt; i++) {
-        m->idx[i] = rd_u32(q + 4 * (size_t)i);
-        if (m->idx[i] >= nv)
-            return fail(p, 0, "%s: expected vertex indices < %u, got %u in "
-                        "triangle %u", fname, nv, m->idx[i], i / 3);
-    }
+    if (meshfile_decode(b, &info, m->pos, m->normals, m->idx, why,
+                        sizeof why) < 0)
+        return fail(p, 0, "%s: %s", fname, why);
     return 0;
 }
 

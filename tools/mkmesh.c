@@ -11,10 +11,11 @@
  * lights, so a render has camera, shadow and reflection rays.
  *
  * Output depends only on -n and -s: the noise uses its own PRNG, never
- * rand(), and the file is written little-endian whatever the host.
+ * rand(), and render/meshfile.c writes the file little-endian whatever
+ * the host.
  *
- * This file owns nothing the renderer uses; it only shares render/limits.h
- * so that it never writes a mesh the renderer would refuse.
+ * This file owns nothing the renderer uses; it shares render/limits.h and
+ * the mesh writer, which refuses a mesh the renderer would refuse.
  */
 #include <errno.h>
 #include <math.h>
@@ -24,12 +25,12 @@
 #include <string.h>
 
 #include "render/limits.h"
+#include "render/meshfile.h"
 
 #define MKMESH_DEFAULT_TRIS   1000000ul
 #define MKMESH_MIN_TRIS       32ul         /* an 4x8 grid: still a closed rock */
 #define MKMESH_DEFAULT_SEED   0x7e55e4aul
 #define MKMESH_RADIUS         1.0          /* rock radius before displacement */
-#define MKMESH_BUF            (64u * 1024u)
 
 /* --- PRNG and noise -------------------------------------------------- */
 
@@ -291,84 +292,37 @@ static int mesh_build(mesh *m, uint64_t seed)
 
 /* --- output ---------------------------------------------------------- */
 
-/* A small staging buffer so the file is little-endian on any host. */
-typedef struct out {
-    FILE *f;
-    const char *path;
-    unsigned char buf[MKMESH_BUF];
-    size_t len;
-    int failed;
-} out;
-
-static void out_flush(out *o)
-{
-    if (o->len > 0 && !o->failed && fwrite(o->buf, 1, o->len, o->f) != o->len)
-        o->failed = 1;
-    o->len = 0;
-}
-
-static void out_u32(out *o, uint32_t v)
-{
-    if (o->len + 4 > sizeof(o->buf))
-        out_flush(o);
-    o->buf[o->len++] = (unsigned char)(v & 0xff);
-    o->buf[o->len++] = (unsigned char)((v >> 8) & 0xff);
-    o->buf[o->len++] = (unsigned char)((v >> 16) & 0xff);
-    o->buf[o->len++] = (unsigned char)((v >> 24) & 0xff);
-}
-
-static void out_f32(out *o, float x)
-{
-    uint32_t v;
-
-    memcpy(&v, &x, sizeof(v));
-    out_u32(o, v);
-}
-
 /*
- * Writes m as TSRMESH1 to `path`, through `path`.tmp and a rename so that a
- * failed run never leaves a truncated mesh behind. Returns 0 or -1 with a
- * message on stderr.
+ * Writes m as TSRMESH1 (render/meshfile.c) to `path`, through `path`.tmp
+ * and a rename so that a failed run never leaves a truncated mesh behind.
+ * Returns 0 or -1 with a message on stderr.
  */
 static int write_tmsh(const char *path, const mesh *m)
 {
-    static out o;   /* 64 KiB: keep it off the stack */
+    const meshfile_info info = {m->nverts, m->ntris, 1};  /* with normals */
     char tmp[4096];
-    size_t k;
+    FILE *f;
+    int bad;
 
     if (snprintf(tmp, sizeof(tmp), "%s.tmp", path) >= (int)sizeof(tmp)) {
         fprintf(stderr, "mkmesh: %s: path too long\n", path);
         return -1;
     }
-    memset(&o, 0, sizeof(o));
-    o.path = tmp;
-    o.f = fopen(tmp, "wb");
-    if (!o.f) {
+    f = fopen(tmp, "wb");
+    if (!f) {
         fprintf(stderr, "mkmesh: %s: %s\n", tmp, strerror(errno));
         return -1;
     }
-    memcpy(o.buf, "TSRMESH1", 8);
-    o.len = 8;
-    out_u32(&o, m->nverts);
-    out_u32(&o, m->ntris);
-    out_u32(&o, 1u);            /* flags: normals follow positions */
-    out_u32(&o, 0u);            /* reserved */
-    for (k = 0; k < (size_t)m->nverts * 3; k++)
-        out_f32(&o, m->pos[k]);
-    for (k = 0; k < (size_t)m->nverts * 3; k++)
-        out_f32(&o, m->nrm[k]);
-    for (k = 0; k < (size_t)m->ntris * 3; k++)
-        out_u32(&o, m->idx[k]);
-    out_flush(&o);
-    if (fflush(o.f) != 0)
-        o.failed = 1;
-    if (o.failed) {
+    bad = meshfile_write(f, &info, m->pos, m->nrm, m->idx) != 0;
+    if (fflush(f) != 0)
+        bad = 1;
+    if (bad) {
         fprintf(stderr, "mkmesh: %s: write failed: %s\n", tmp, strerror(errno));
-        fclose(o.f);
+        fclose(f);
         remove(tmp);
         return -1;
     }
-    if (fclose(o.f) != 0) {
+    if (fclose(f) != 0) {
         fprintf(stderr, "mkmesh: %s: close failed: %s\n", tmp, strerror(errno));
         remove(tmp);
         return -1;

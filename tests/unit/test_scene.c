@@ -1,6 +1,7 @@
 /*
- * test_scene.c -- unit tests of the scene parser (render/scene.c) and the
- * tessellation it uses (render/shapes.c).
+ * test_scene.c -- unit tests of the scene parser (render/scene.c), the
+ * tessellation it uses (render/shapes.c) and the mesh file
+ * (render/meshfile.c).
  *
  * Usage: test_scene [BAD_SCENE_DIR]   (default tests/bad-scenes)
  *
@@ -16,6 +17,7 @@
 #include <string.h>
 
 #include "render/limits.h"
+#include "render/meshfile.h"
 #include "render/scene.h"
 #include "tests/test.h"
 
@@ -627,6 +629,47 @@ TEST(test_binary_mesh_bad)
     expect_fail(js, &bl, "expected finite normals");
 }
 
+/* The writer (render/meshfile.c, as tools/mkmesh uses it) writes exactly
+ * the bytes make_quad lays out by hand from scenes/README.md, and refuses
+ * a mesh the reader would refuse. */
+TEST(test_binary_mesh_write)
+{
+    static const float pos[12] = {0, 0, 0, 1, 0, 0, 1, 1, 0, 0, 1, 0};
+    static const float nrm[12] = {0, 0, 1, 0, 0, 1, 0, 0, 1, 0, 0, 1};
+    uint32_t idx[6] = {0, 1, 2, 0, 2, 3};
+    unsigned char want[256], got[256];
+    meshfile_info info = {4, 2, 1};
+    float pos2[12], nrm2[12];
+    uint32_t idx2[6];
+    char why[MESHFILE_ERR_MAX];
+    size_t n = make_quad(want, 1), len;
+    FILE *f = tmpfile();
+
+    CHECK(f != NULL);
+    if (!f)
+        return;
+    CHECK(meshfile_size(4, 2, 1) == n);
+    CHECK(meshfile_write(f, &info, pos, nrm, idx) == 0);
+    rewind(f);
+    len = fread(got, 1, sizeof got, f);
+    CHECK(len == n && memcmp(got, want, n) == 0);
+    memset(&info, 0, sizeof info);
+    CHECK(meshfile_check(got, len, &info, why, sizeof why) == 0);
+    CHECK(info.nverts == 4 && info.ntris == 2 && info.normals == 1);
+    CHECK(meshfile_decode(got, &info, pos2, nrm2, idx2, why, sizeof why) == 0);
+    CHECK(!memcmp(pos, pos2, sizeof pos) && !memcmp(nrm, nrm2, sizeof nrm) &&
+          !memcmp(idx, idx2, sizeof idx));
+    /* an index out of range, or a vertex count over the limit: nothing */
+    rewind(f);
+    idx[5] = 4;
+    CHECK(meshfile_write(f, &info, pos, nrm, idx) == -1);
+    idx[5] = 3;
+    info.nverts = RT_MAX_VERTICES + 1;
+    CHECK(meshfile_write(f, &info, pos, nrm, idx) == -1);
+    CHECK(ftell(f) == 0);
+    fclose(f);
+}
+
 /* A big binary mesh (a triangle strip grid) parses and transforms intact. */
 TEST(test_binary_mesh_large)
 {
@@ -966,6 +1009,7 @@ int main(int argc, char **argv)
     RUN(test_mirror_keeps_outward);
     RUN(test_binary_mesh);
     RUN(test_binary_mesh_bad);
+    RUN(test_binary_mesh_write);
     RUN(test_binary_mesh_large);
     RUN(test_scene_wide_limit);
     RUN(test_counts_over_limits);
