@@ -42,7 +42,7 @@ LIBS_SYSTEMD := -lsystemd
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
               render/trace.c render/camera.c render/sphere.c render/meshfile.c
-EXRIO_SRC  := render/exrio.c render/exrrle.c render/preview.c render/outfile.c
+EXRIO_SRC  := exrio/exrio.c exrio/exrrle.c exrio/preview.c exrio/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/stream.c \
               daemon/upload.c \
@@ -73,7 +73,7 @@ $(B)/%.o: %.c
 
 # The per-lane ray-sphere loop and the RLE byte shuffles are written for the
 # vectoriser; -O2 alone vectorises only loops it can prove need no checks.
-$(B)/render/sphere.o $(B)/render/exrrle.o: CFLAGS += -ftree-loop-vectorize -fvect-cost-model=dynamic
+$(B)/render/sphere.o $(B)/exrio/exrrle.o: CFLAGS += -ftree-loop-vectorize -fvect-cost-model=dynamic
 
 $(B)/librender.a: $(RENDER_OBJ)
 	rm -f $@; ar rcs $@ $^

@@ -17,7 +17,7 @@
 #include <string.h>
 
 #include "client/client.h"
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 enum cmd { C_SUBMIT, C_STATUS, C_LIST, C_WAIT, C_CANCEL, C_PRIORITY, C_FETCH,
            C_HELP, NCMDS };

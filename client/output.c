@@ -22,8 +22,8 @@
 #include <unistd.h>
 
 #include "client/client.h"
-#include "render/exrio.h"
-#include "render/outfile.h"
+#include "exrio/exrio.h"
+#include "exrio/outfile.h"
 
 struct output {
     char *path;             /* final */

@@ -18,7 +18,7 @@
 #include <string.h>
 
 #include "client/client.h"
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 #define RECV_SLICE_MS   250     /* wake up this often for the ETA display */
 

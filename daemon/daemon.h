@@ -7,7 +7,7 @@
 #include <sysexits.h>
 
 #include "proto/limits.h"
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 /* The one-shot's defaults are the protocol's (proto/limits.h), so that
  * `tesserad render` and a default job produce the same file. */

@@ -27,7 +27,7 @@
 #include "daemon/daemon.h"
 #include "daemon/jobs.h"
 #include "daemon/log.h"
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 #include "render/render.h"
 
 struct job {

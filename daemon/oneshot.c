@@ -28,8 +28,8 @@
 #include <unistd.h>
 
 #include "daemon/daemon.h"
-#include "render/exrio.h"
-#include "render/outfile.h"
+#include "exrio/exrio.h"
+#include "exrio/outfile.h"
 #include "render/limits.h"
 #include "render/render.h"
 

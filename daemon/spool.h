@@ -25,7 +25,7 @@
 #include <stdint.h>
 
 #include "proto/proto.h"
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 /* What a job is, as kept on disk. */
 typedef struct spool_meta {

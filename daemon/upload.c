@@ -18,7 +18,7 @@
 
 #include "daemon/conn.h"
 #include "daemon/log.h"
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 static spool *up_sp;            /* where uploads go */
 

@@ -12,7 +12,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 static float *load(const char *path, exrio_info *info)
 {

@@ -1,5 +1,5 @@
 /*
- * test_exrio.c -- unit tests of render/exrio.c and render/preview.c.
+ * test_exrio.c -- unit tests of exrio/exrio.c and exrio/preview.c.
  *
  * Everything a user of the files would notice: pixels that come back as they
  * went in (exactly for lossless compressions, within a bound for lossy ones),
@@ -10,8 +10,8 @@
  */
 #include "tests/test.h"
 
-#include "render/exrio.h"
-#include "render/exrrle.h"
+#include "exrio/exrio.h"
+#include "exrio/exrrle.h"
 
 #include <dirent.h>
 #include <errno.h>
@@ -1095,7 +1095,7 @@ static void test_rle_bytes(void)
 }
 
 /*
- * Tessera writes RLE itself (render/exrrle.c). Runs of every length from 1
+ * Tessera writes RLE itself (exrio/exrrle.c). Runs of every length from 1
  * to past the 128-byte block limit, literal stretches past 127 bytes, odd
  * tile sizes and constant tiles must all decode through OpenEXRCore to the
  * same halves.

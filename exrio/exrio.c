@@ -31,8 +31,8 @@
  *  - Library errors arrive through a callback on the failing thread; the
  *    last one is kept in a thread-local buffer and quoted in our messages.
  */
-#include "render/exrio.h"
-#include "render/exrrle.h"
+#include "exrio/exrio.h"
+#include "exrio/exrrle.h"
 
 #include <assert.h>
 #include <pthread.h>

@@ -15,7 +15,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "render/outfile.h"
+#include "exrio/outfile.h"
 
 int outfile_plan(outfile *o, const char *path, char *err, size_t errlen)
 {

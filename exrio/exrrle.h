@@ -1,8 +1,8 @@
 /*
  * exrrle.h -- OpenEXR RLE chunk compression (exrrle.c), used by exrio.c.
  */
-#ifndef RT_EXRRLE_H
-#define RT_EXRRLE_H
+#ifndef EXRIO_EXRRLE_H
+#define EXRIO_EXRRLE_H
 
 #include <stddef.h>
 #include <stdint.h>

@@ -26,7 +26,7 @@
 #include <emmintrin.h>
 #endif
 
-#include "render/exrrle.h"
+#include "exrio/exrrle.h"
 
 #define MIN_RUN 3
 #define MAX_RUN 128

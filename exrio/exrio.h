@@ -13,8 +13,11 @@
  * same exrio_info. Both sides build the header from exrio_info alone, so
  * equal infos give identical headers.
  *
- * This library links OpenEXRCore and libpng, never Embree; it knows nothing
- * of scenes or sockets. Every function that can fail returns 0 / -1 (or
+ * This library (exrio/) links OpenEXRCore and libpng, never Embree; it
+ * knows nothing of scenes or sockets. Its one dependency inside Tessera is
+ * render/limits.h, for the image and tile bounds it checks (RT_MAX_RESOLUTION,
+ * RT_MIN_TILE, RT_MAX_TILE): constants only, and one way -- nothing in
+ * render/ includes exrio/. Every function that can fail returns 0 / -1 (or
  * NULL) and writes a message that names the file and tile into err (errlen
  * bytes, may be 0 when err is NULL).
  */

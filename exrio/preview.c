@@ -7,7 +7,7 @@
  * simplified write API. Knows nothing of EXR (exrio.c) or of how images are
  * made. Declared in exrio.h, the library's one public header.
  */
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 #include <math.h>
 #include <stdio.h>

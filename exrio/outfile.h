@@ -12,8 +12,8 @@
  * whole EXR in file order: header, offset table, then the chunks.
  * The client and `tesserad render` both use this.
  */
-#ifndef RT_OUTFILE_H
-#define RT_OUTFILE_H
+#ifndef EXRIO_OUTFILE_H
+#define EXRIO_OUTFILE_H
 
 #include <stddef.h>
 
