@@ -2,8 +2,9 @@
  * test_proto.c -- unit tests of the TSRP codec (proto/proto.c).
  *
  * Two halves. Round trips: every message type encodes, decodes to the same
- * fields and re-encodes to the same bytes; a few frames are compared with
- * bytes written by hand from PROTOCOL.md, so the spec and the code agree.
+ * fields and re-encodes to the same bytes; one frame of every type (and
+ * section 4's type table) is compared with bytes written by hand from
+ * PROTOCOL.md, both ways, so the spec and the code agree.
  * Abuse: truncation at every length, lying length fields, bad magic, unknown
  * types, strings and counts that overrun the payload, bad values, and a few
  * thousand pseudo-random and mutated frames. None may crash (run it under
@@ -474,6 +475,849 @@ TEST(golden_bytes)
     frame = encode_exact(&m, &len);
     CHECK(frame && len == sizeof tile && memcmp(frame, tile, len) == 0);
     free(frame);
+}
+
+/* --- every message type, byte by byte from PROTOCOL.md ---------------- */
+
+/*
+ * One test per message type of section 4's table (22 of them). Each frame
+ * below was written by hand from the spec, not printed by the encoder: the
+ * 16-byte header of section 4 (magic "TSRP", u16 type, u16 flags 0, u32
+ * payload length, u32 tag), then the fields of the type's table in section
+ * 7, little-endian (section 3), a str as a u16 length and its bytes, a
+ * bytes field as a u32 length and its bytes. The message built with the
+ * codec must encode to exactly these bytes, and the bytes must decode to
+ * exactly the message: field by field, so that two swapped fields of the
+ * same width are caught as well.
+ */
+
+/* Encodes m, compares with want[0..n), and decodes want into *d (first
+ * filled with junk, so a field the decoder skips cannot pass by chance).
+ * Returns 1 when both hold; *copy holds the views of *d, free it. */
+static int spec_frame(const proto_msg *m, const uint8_t *want, size_t n,
+                      proto_msg *d, uint8_t **copy)
+{
+    proto_err err;
+    uint8_t *got;
+    size_t len = 0, i;
+    int ok = 1;
+
+    got = encode_exact(m, &len);
+    if (!got || len != n || memcmp(got, want, n) != 0) {
+        for (i = 0; got && i < len && i < n && got[i] == want[i]; i++)
+            ;
+        fprintf(stderr, "  %s: encoded %zu bytes, the spec's frame has %zu; "
+                "first difference at byte %zu\n", proto_type_name(m->type),
+                len, n, i);
+        ok = 0;
+    }
+    free(got);
+    memset(d, 0xa5, sizeof *d);
+    if (decode_copy(want, n, d, &err, copy) != 1) {
+        fprintf(stderr, "  %s: the spec's frame does not decode: %s\n",
+                proto_type_name(m->type), err.msg);
+        return 0;
+    }
+    return ok && d->type == m->type && d->tag == m->tag;
+}
+
+static int bytes_eq(proto_bytes b, const uint8_t *p, size_t n)
+{
+    return b.len == n && (n == 0 || memcmp(b.ptr, p, n) == 0);
+}
+
+/* 7.1: versions 1..2, auth none, "tessera 0.1.0", no credentials. */
+TEST(spec_hello)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x01, 0x00, 0x00, 0x00,     /* HELLO, flags 0 */
+        0x19, 0x00, 0x00, 0x00, 0x0d, 0x0c, 0x0b, 0x0a, /* len 25, tag */
+        0x01, 0x00,                                     /* min_version 1 */
+        0x02, 0x00,                                     /* max_version 2 */
+        0x00, 0x00,                                     /* auth_method 0 */
+        0x0d, 0x00, 't', 'e', 's', 's', 'e', 'r', 'a', ' ',
+        '0', '.', '1', '.', '0',                        /* software */
+        0x00, 0x00, 0x00, 0x00,                         /* credentials */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_HELLO;
+    m.tag = 0x0a0b0c0du;
+    m.u.hello.min_version = 1;
+    m.u.hello.max_version = 2;
+    m.u.hello.auth_method = PROTO_AUTH_NONE;
+    m.u.hello.software = proto_str_from("tessera 0.1.0");
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.hello.min_version == 1 && d.u.hello.max_version == 2);
+    CHECK(d.u.hello.auth_method == 0);
+    CHECK(str_eq(d.u.hello.software, "tessera 0.1.0"));
+    CHECK(d.u.hello.credentials.len == 0);
+    free(copy);
+}
+
+/* 7.2: version 2, "tesserad 0.1.0". */
+TEST(spec_hello_ok)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x41, 0x00, 0x00, 0x00,     /* HELLO_OK */
+        0x12, 0x00, 0x00, 0x00, 0x0d, 0x0c, 0x0b, 0x0a, /* len 18, tag */
+        0x02, 0x00,                                     /* version 2 */
+        0x0e, 0x00, 't', 'e', 's', 's', 'e', 'r', 'a', 'd', ' ',
+        '0', '.', '1', '.', '0',                        /* software */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_HELLO_OK;
+    m.tag = 0x0a0b0c0du;
+    m.u.hello_ok.version = 2;
+    m.u.hello_ok.software = proto_str_from("tesserad 0.1.0");
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.hello_ok.version == 2);
+    CHECK(str_eq(d.u.hello_ok.software, "tesserad 0.1.0"));
+    free(copy);
+}
+
+/* 7.3: job 0x0102030405060708, NO_SUCH_JOB (8), not fatal, a message with
+ * a tab and a newline (allowed in text). */
+TEST(spec_error)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x40, 0x00, 0x00, 0x00,     /* ERROR */
+        0x13, 0x00, 0x00, 0x00, 0x03, 0x00, 0x00, 0x00, /* len 19, tag 3 */
+        0x08, 0x07, 0x06, 0x05, 0x04, 0x03, 0x02, 0x01, /* job_id */
+        0x08, 0x00,                                     /* code 8 */
+        0x00,                                           /* fatal 0 */
+        0x06, 0x00, 'g', 'o', 'n', 'e', '\t', '\n',     /* message */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_ERROR;
+    m.tag = 3;
+    m.u.error.job_id = 0x0102030405060708ull;
+    m.u.error.code = PROTO_E_NO_SUCH_JOB;
+    m.u.error.fatal = 0;
+    m.u.error.message = proto_str_from("gone\t\n");
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.error.job_id == 0x0102030405060708ull);
+    CHECK(d.u.error.code == PROTO_E_NO_SUCH_JOB && d.u.error.fatal == 0);
+    CHECK(str_eq(d.u.error.message, "gone\t\n"));
+    free(copy);
+}
+
+/* 7.4: PING with nonce 0x0123456789abcdef. */
+TEST(spec_ping)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x02, 0x00, 0x00, 0x00,     /* PING */
+        0x08, 0x00, 0x00, 0x00, 0x04, 0x03, 0x02, 0x01, /* len 8, tag */
+        0xef, 0xcd, 0xab, 0x89, 0x67, 0x45, 0x23, 0x01, /* nonce */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_PING;
+    m.tag = 0x01020304u;
+    m.u.ping.nonce = 0x0123456789abcdefull;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.ping.nonce == 0x0123456789abcdefull);
+    free(copy);
+}
+
+/* 7.4: PONG returns the nonce of section 4's PING example. */
+TEST(spec_pong)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x42, 0x00, 0x00, 0x00,     /* PONG */
+        0x08, 0x00, 0x00, 0x00, 0x2a, 0x00, 0x00, 0x00, /* len 8, tag 42 */
+        0x10, 0x32, 0x54, 0x76, 0x98, 0xba, 0xdc, 0xfe, /* nonce */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_PONG;
+    m.tag = 42;
+    m.u.ping.nonce = 0xfedcba9876543210ull;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.ping.nonce == 0xfedcba9876543210ull);
+    free(copy);
+}
+
+/* 7.5: the SUBMIT of section 1's example, with a second attachment in a
+ * subfolder and every fixed field set to a distinct value. */
+TEST(spec_submit)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x03, 0x00, 0x00, 0x00,     /* SUBMIT */
+        0x73, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 115, tag 2 */
+        0x03, 0x00, 0x00, 0x00,                         /* flags TILES|PROGRESS */
+        0xfb, 0xff, 0xff, 0xff,                         /* priority -5 */
+        0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77, 0x88, /* client_token */
+        0x80, 0x07, 0x00, 0x00,                         /* width 1920 */
+        0x38, 0x04, 0x00, 0x00,                         /* height 1080 */
+        0x40, 0x00, 0x00, 0x00,                         /* spp 64 */
+        0xff, 0xff, 0xff, 0xff,                         /* depth -1 */
+        0x40, 0x00, 0x00, 0x00,                         /* tile_w 64 */
+        0x20, 0x00, 0x00, 0x00,                         /* tile_h 32 */
+        0x01,                                           /* pixel_type half */
+        0x04,                                           /* compression PIZ */
+        0x91, 0x4e, 0x00, 0x00,                         /* scene_size 20113 */
+        0x05, 0x00, 'f', 'i', 'g', ' ', '1',            /* label */
+        0x09, 0x00, 'f', 'i', 'g', '1', '.', 'j', 's', 'o', 'n', /* scene_name */
+        0x02, 0x00, 0x00, 0x00,                         /* attachment_count */
+        0x0b, 0x00, 't', 'e', 'a', 'p', 'o', 't', '.', 't', 'm', 's', 'h',
+        0x14, 0x00, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00, /* size 1048596 */
+        0x10, 0x00, 'm', 'e', 's', 'h', 'e', 's', '/',
+        'r', 'o', 'c', 'k', '.', 't', 'm', 's', 'h',
+        0x2c, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* size 300 */
+    };
+    proto_msg m, d;
+    proto_submit *s = &m.u.submit, *r = &d.u.submit;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_SUBMIT;
+    m.tag = 2;
+    s->flags = PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS;
+    s->priority = -5;
+    s->client_token = 0x8877665544332211ull;
+    s->width = 1920;
+    s->height = 1080;
+    s->spp = 64;
+    s->depth = -1;
+    s->tile_w = 64;
+    s->tile_h = 32;
+    s->pixel_type = PROTO_PIXEL_HALF;
+    s->compression = PROTO_COMPRESS_PIZ;
+    s->scene_size = 20113;
+    s->label = proto_str_from("fig 1");
+    s->scene_name = proto_str_from("fig1.json");
+    s->nattachments = 2;
+    s->attachments[0].name = proto_str_from("teapot.tmsh");
+    s->attachments[0].size = 1048596;
+    s->attachments[1].name = proto_str_from("meshes/rock.tmsh");
+    s->attachments[1].size = 300;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(r->flags == (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS));
+    CHECK(r->priority == -5);
+    CHECK(r->client_token == 0x8877665544332211ull);
+    CHECK(r->width == 1920 && r->height == 1080 && r->spp == 64);
+    CHECK(r->depth == -1);
+    CHECK(r->tile_w == 64 && r->tile_h == 32);
+    CHECK(r->pixel_type == PROTO_PIXEL_HALF);
+    CHECK(r->compression == PROTO_COMPRESS_PIZ);
+    CHECK(r->scene_size == 20113);
+    CHECK(str_eq(r->label, "fig 1"));
+    CHECK(str_eq(r->scene_name, "fig1.json"));
+    CHECK(r->nattachments == 2);
+    CHECK(str_eq(r->attachments[0].name, "teapot.tmsh"));
+    CHECK(r->attachments[0].size == 1048596);
+    CHECK(str_eq(r->attachments[1].name, "meshes/rock.tmsh"));
+    CHECK(r->attachments[1].size == 300);
+    free(copy);
+}
+
+/* 7.6: the READY of section 1's example: 20113 + 1048596 bytes. */
+TEST(spec_ready)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x43, 0x00, 0x00, 0x00,     /* READY */
+        0x08, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 8, tag 2 */
+        0xa5, 0x4e, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00, /* 1068709 */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_READY;
+    m.tag = 2;
+    m.u.ready.upload_bytes = 1068709;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.ready.upload_bytes == 1068709);
+    free(copy);
+}
+
+/* 7.7: 5 opaque bytes (a NUL and high bytes among them) at offset 1 MiB. */
+TEST(spec_data)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x04, 0x00, 0x00, 0x00,     /* DATA */
+        0x11, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 17, tag 2 */
+        0x00, 0x00, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00, /* offset 1048576 */
+        0x05, 0x00, 0x00, 0x00, 0x7b, 0x0a, 0x00, 0xff, 0x80, /* data */
+    };
+    static const uint8_t bytes[] = { 0x7b, 0x0a, 0x00, 0xff, 0x80 };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_DATA;
+    m.tag = 2;
+    m.u.data.offset = 1048576;
+    m.u.data.bytes.ptr = bytes;
+    m.u.data.bytes.len = sizeof bytes;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.data.offset == 1048576);
+    CHECK(bytes_eq(d.u.data.bytes, bytes, sizeof bytes));
+    free(copy);
+}
+
+/* 7.8: no payload at all. */
+TEST(spec_submit_end)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x05, 0x00, 0x00, 0x00,     /* SUBMIT_END */
+        0x00, 0x00, 0x00, 0x00, 0xee, 0xff, 0xc0, 0x00, /* len 0, tag */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_SUBMIT_END;
+    m.tag = 0x00c0ffeeu;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    free(copy);
+}
+
+/* 7.9: job 0x123456789a, EXISTING, third in the queue. */
+TEST(spec_accepted)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x44, 0x00, 0x00, 0x00,     /* ACCEPTED */
+        0x10, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 16, tag 2 */
+        0x9a, 0x78, 0x56, 0x34, 0x12, 0x00, 0x00, 0x00, /* job_id */
+        0x01, 0x00, 0x00, 0x00,                         /* flags EXISTING */
+        0x03, 0x00, 0x00, 0x00,                         /* queue_pos 3 */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_ACCEPTED;
+    m.tag = 2;
+    m.u.accepted.job_id = 0x123456789aull;
+    m.u.accepted.flags = PROTO_ACCEPTED_EXISTING;
+    m.u.accepted.queue_pos = 3;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.accepted.job_id == 0x123456789aull);
+    CHECK(d.u.accepted.flags == PROTO_ACCEPTED_EXISTING);
+    CHECK(d.u.accepted.queue_pos == 3);
+    free(copy);
+}
+
+/* 7.10: job 17, tiles and progress, a bitmap holding tiles 0, 2 and 8. */
+TEST(spec_attach)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x06, 0x00, 0x00, 0x00,     /* ATTACH */
+        0x12, 0x00, 0x00, 0x00, 0x05, 0x00, 0x00, 0x00, /* len 18, tag 5 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0x03, 0x00, 0x00, 0x00,                         /* flags */
+        0x02, 0x00, 0x00, 0x00, 0x05, 0x01,             /* have */
+    };
+    static const uint8_t bm[] = { 0x05, 0x01 };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_ATTACH;
+    m.tag = 5;
+    m.u.attach.job_id = 17;
+    m.u.attach.flags = PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS;
+    m.u.attach.have.ptr = bm;
+    m.u.attach.have.len = sizeof bm;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.attach.job_id == 17);
+    CHECK(d.u.attach.flags == (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS));
+    CHECK(bytes_eq(d.u.attach.have, bm, sizeof bm));
+    free(copy);
+}
+
+/* 7.15: STATUS of job 2^32 + 1. */
+TEST(spec_status)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x07, 0x00, 0x00, 0x00,     /* STATUS */
+        0x08, 0x00, 0x00, 0x00, 0x03, 0x00, 0x00, 0x00, /* len 8, tag 3 */
+        0x01, 0x00, 0x00, 0x00, 0x01, 0x00, 0x00, 0x00, /* job_id */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_STATUS;
+    m.tag = 3;
+    m.u.job.job_id = 0x100000001ull;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.job.job_id == 0x100000001ull);
+    free(copy);
+}
+
+/* 7.18: queued, running and cancelled jobs: 1 << 1 | 1 << 2 | 1 << 5. */
+TEST(spec_list)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x08, 0x00, 0x00, 0x00,     /* LIST */
+        0x04, 0x00, 0x00, 0x00, 0x06, 0x00, 0x00, 0x00, /* len 4, tag 6 */
+        0x26, 0x00, 0x00, 0x00,                         /* state_mask */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_LIST;
+    m.tag = 6;
+    m.u.list.state_mask = 1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING |
+                          1u << PROTO_JOB_CANCELLED;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.list.state_mask == 0x26);
+    free(copy);
+}
+
+/* 7.15: CANCEL job 42. */
+TEST(spec_cancel)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x09, 0x00, 0x00, 0x00,     /* CANCEL */
+        0x08, 0x00, 0x00, 0x00, 0x07, 0x00, 0x00, 0x00, /* len 8, tag 7 */
+        0x2a, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 42 */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_CANCEL;
+    m.tag = 7;
+    m.u.job.job_id = 42;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.job.job_id == 42);
+    free(copy);
+}
+
+/* 7.16: job 17 to the lowest priority, -100. */
+TEST(spec_set_priority)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x0a, 0x00, 0x00, 0x00,     /* SET_PRIORITY */
+        0x0c, 0x00, 0x00, 0x00, 0x08, 0x00, 0x00, 0x00, /* len 12, tag 8 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0x9c, 0xff, 0xff, 0xff,                         /* priority -100 */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_SET_PRIORITY;
+    m.tag = 8;
+    m.u.set_priority.job_id = 17;
+    m.u.set_priority.priority = -100;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.set_priority.job_id == 17 && d.u.set_priority.priority == -100);
+    free(copy);
+}
+
+/* 7.11: 1920x1080 in 64x32 tiles: 30 across, ceil(1080 / 32) = 34 down. */
+TEST(spec_image_info)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x45, 0x00, 0x00, 0x00,     /* IMAGE_INFO */
+        0x2b, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 43, tag 2 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0x80, 0x07, 0x00, 0x00,                         /* width 1920 */
+        0x38, 0x04, 0x00, 0x00,                         /* height 1080 */
+        0x40, 0x00, 0x00, 0x00,                         /* tile_w 64 */
+        0x20, 0x00, 0x00, 0x00,                         /* tile_h 32 */
+        0x1e, 0x00, 0x00, 0x00,                         /* tiles_x 30 */
+        0x22, 0x00, 0x00, 0x00,                         /* tiles_y 34 */
+        0x10, 0x00, 0x00, 0x00,                         /* spp 16 */
+        0x05, 0x00, 0x00, 0x00,                         /* depth 5 */
+        0x02,                                           /* pixel_type float */
+        0x03,                                           /* compression ZIP */
+        0x04,                                           /* channels 4 */
+    };
+    proto_msg m, d;
+    proto_image_info *ii = &m.u.image_info, *r = &d.u.image_info;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_IMAGE_INFO;
+    m.tag = 2;
+    ii->job_id = 17;
+    ii->width = 1920;
+    ii->height = 1080;
+    ii->tile_w = 64;
+    ii->tile_h = 32;
+    ii->tiles_x = 30;
+    ii->tiles_y = 34;
+    ii->spp = 16;
+    ii->depth = 5;
+    ii->pixel_type = PROTO_PIXEL_FLOAT;
+    ii->compression = PROTO_COMPRESS_ZIP;
+    ii->channels = PROTO_CHANNELS;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(r->job_id == 17 && r->width == 1920 && r->height == 1080);
+    CHECK(r->tile_w == 64 && r->tile_h == 32);
+    CHECK(r->tiles_x == 30 && r->tiles_y == 34);
+    CHECK(r->spp == 16 && r->depth == 5);
+    CHECK(r->pixel_type == PROTO_PIXEL_FLOAT);
+    CHECK(r->compression == PROTO_COMPRESS_ZIP);
+    CHECK(r->channels == 4);
+    free(copy);
+}
+
+/* 7.12: tile (5, 2) of job 17, a 4-byte chunk. */
+TEST(spec_tile)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x46, 0x00, 0x00, 0x00,     /* TILE */
+        0x18, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 24, tag 2 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0x05, 0x00, 0x00, 0x00,                         /* tx 5 */
+        0x02, 0x00, 0x00, 0x00,                         /* ty 2 */
+        0x04, 0x00, 0x00, 0x00, 0xde, 0xad, 0xbe, 0xef, /* chunk */
+    };
+    static const uint8_t ck[] = { 0xde, 0xad, 0xbe, 0xef };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_TILE;
+    m.tag = 2;
+    m.u.tile.job_id = 17;
+    m.u.tile.tx = 5;
+    m.u.tile.ty = 2;
+    m.u.tile.chunk.ptr = ck;
+    m.u.tile.chunk.len = sizeof ck;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.tile.job_id == 17 && d.u.tile.tx == 5 && d.u.tile.ty == 2);
+    CHECK(bytes_eq(d.u.tile.chunk, ck, sizeof ck));
+    free(copy);
+}
+
+/* 7.13: section 1's "2/510 tiles, 1.9e6 rays, 0.4 s elapsed, 98 s left". */
+TEST(spec_progress)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x47, 0x00, 0x00, 0x00,     /* PROGRESS */
+        0x2d, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 45, tag 2 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0x02, 0x00, 0x00, 0x00,                         /* tiles_done 2 */
+        0xfe, 0x01, 0x00, 0x00,                         /* tiles_total 510 */
+        0xe0, 0xfd, 0x1c, 0x00, 0x00, 0x00, 0x00, 0x00, /* rays 1900000 */
+        0x90, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* elapsed_ms 400 */
+        0xd0, 0x7e, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00, /* eta_ms 98000 */
+        0x00, 0x00, 0x00, 0x00,                         /* queue_pos 0 */
+        0x02,                                           /* state RUNNING */
+    };
+    proto_msg m, d;
+    proto_progress *p = &m.u.progress, *r = &d.u.progress;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_PROGRESS;
+    m.tag = 2;
+    p->job_id = 17;
+    p->tiles_done = 2;
+    p->tiles_total = 510;
+    p->rays = 1900000;
+    p->elapsed_ms = 400;
+    p->eta_ms = 98000;
+    p->queue_pos = 0;
+    p->state = PROTO_JOB_RUNNING;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(r->job_id == 17 && r->tiles_done == 2 && r->tiles_total == 510);
+    CHECK(r->rays == 1900000 && r->elapsed_ms == 400 && r->eta_ms == 98000);
+    CHECK(r->queue_pos == 0 && r->state == PROTO_JOB_RUNNING);
+    free(copy);
+}
+
+/* 7.14: job 17 failed after 3.1e9 rays and 97.2 s. */
+TEST(spec_end)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x48, 0x00, 0x00, 0x00,     /* END */
+        0x28, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, /* len 40, tag 2 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0x00, 0x3f, 0xc6, 0xb8, 0x00, 0x00, 0x00, 0x00, /* rays 3100000000 */
+        0xb0, 0x7b, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00, /* elapsed_ms 97200 */
+        0x04,                                           /* state FAILED */
+        0x0d, 0x00, 'o', 'u', 't', ' ', 'o', 'f', ' ',
+        'm', 'e', 'm', 'o', 'r', 'y',                   /* message */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_END;
+    m.tag = 2;
+    m.u.end.job_id = 17;
+    m.u.end.rays = 3100000000ull;
+    m.u.end.elapsed_ms = 97200;
+    m.u.end.state = PROTO_JOB_FAILED;
+    m.u.end.message = proto_str_from("out of memory");
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.end.job_id == 17 && d.u.end.rays == 3100000000ull);
+    CHECK(d.u.end.elapsed_ms == 97200 && d.u.end.state == PROTO_JOB_FAILED);
+    CHECK(str_eq(d.u.end.message, "out of memory"));
+    free(copy);
+}
+
+/* Checks every field of a decoded job record against the expected one. */
+static int job_eq(const proto_job_info *a, const proto_job_info *b)
+{
+    return a->job_id == b->job_id && a->priority == b->priority &&
+           a->tiles_done == b->tiles_done && a->tiles_total == b->tiles_total &&
+           a->width == b->width && a->height == b->height &&
+           a->spp == b->spp && a->queue_pos == b->queue_pos &&
+           a->rays == b->rays && a->submitted_ms == b->submitted_ms &&
+           a->started_ms == b->started_ms &&
+           a->finished_ms == b->finished_ms &&
+           a->elapsed_ms == b->elapsed_ms && a->eta_ms == b->eta_ms &&
+           a->state == b->state && a->label.len == b->label.len &&
+           !memcmp(a->label.ptr, b->label.ptr, a->label.len) &&
+           a->scene_name.len == b->scene_name.len &&
+           !memcmp(a->scene_name.ptr, b->scene_name.ptr, a->scene_name.len) &&
+           a->message.len == b->message.len &&
+           !memcmp(a->message.ptr, b->message.ptr, a->message.len);
+}
+
+/* 7.19, 7.20: a running job with a UTF-8 label and an unknown eta. */
+TEST(spec_status_reply)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x49, 0x00, 0x00, 0x00,     /* STATUS_REPLY */
+        0x6f, 0x00, 0x00, 0x00, 0x03, 0x00, 0x00, 0x00, /* len 111, tag 3 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0xf9, 0xff, 0xff, 0xff,                         /* priority -7 */
+        0x0c, 0x00, 0x00, 0x00,                         /* tiles_done 12 */
+        0xfe, 0x01, 0x00, 0x00,                         /* tiles_total 510 */
+        0x80, 0x07, 0x00, 0x00,                         /* width 1920 */
+        0x38, 0x04, 0x00, 0x00,                         /* height 1080 */
+        0x04, 0x00, 0x00, 0x00,                         /* spp 4 */
+        0x00, 0x00, 0x00, 0x00,                         /* queue_pos 0 */
+        0x14, 0x1a, 0x99, 0xbe, 0x1c, 0x00, 0x00, 0x00, /* rays 123456789012 */
+        0x7b, 0x68, 0xe5, 0xcf, 0x8b, 0x01, 0x00, 0x00, /* submitted_ms */
+        0xe8, 0x6b, 0xe5, 0xcf, 0x8b, 0x01, 0x00, 0x00, /* started_ms */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* finished_ms 0 */
+        0xd7, 0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* elapsed_ms 4567 */
+        0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, /* eta_ms -1 */
+        0x02,                                           /* state RUNNING */
+        0x0b, 0x00, 'f', 'i', 'g', ' ', '1', ' ',
+        0xc3, 0xa9, 't', 0xc3, 0xa9,                    /* label "fig 1 été" */
+        0x09, 0x00, 'f', 'i', 'g', '1', '.', 'j', 's', 'o', 'n', /* scene_name */
+        0x00, 0x00,                                     /* message "" */
+    };
+    proto_msg m, d;
+    proto_job_info *j = &m.u.status;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_STATUS_REPLY;
+    m.tag = 3;
+    j->job_id = 17;
+    j->priority = -7;
+    j->tiles_done = 12;
+    j->tiles_total = 510;
+    j->width = 1920;
+    j->height = 1080;
+    j->spp = 4;
+    j->queue_pos = 0;
+    j->rays = 123456789012ull;
+    j->submitted_ms = 1700000000123ll;
+    j->started_ms = 1700000001000ll;
+    j->finished_ms = 0;
+    j->elapsed_ms = 4567;
+    j->eta_ms = -1;
+    j->state = PROTO_JOB_RUNNING;
+    j->label = proto_str_from("fig 1 \xc3\xa9t\xc3\xa9");
+    j->scene_name = proto_str_from("fig1.json");
+    j->message = proto_str_from("");
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(job_eq(&d.u.status, j));
+    free(copy);
+}
+
+/* 7.21: two of three matching jobs: one queued, one cancelled. */
+TEST(spec_list_reply)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x4a, 0x00, 0x00, 0x00,     /* LIST_REPLY */
+        0xe0, 0x00, 0x00, 0x00, 0x06, 0x00, 0x00, 0x00, /* len 224, tag 6 */
+        0x03, 0x00, 0x00, 0x00,                         /* total 3 */
+        0x02, 0x00, 0x00, 0x00,                         /* count 2 */
+        /* record 0: 85 fixed bytes and 12 of strings */
+        0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 1 */
+        0x00, 0x00, 0x00, 0x00,                         /* priority 0 */
+        0x00, 0x00, 0x00, 0x00,                         /* tiles_done 0 */
+        0x04, 0x00, 0x00, 0x00,                         /* tiles_total 4 */
+        0x10, 0x00, 0x00, 0x00,                         /* width 16 */
+        0x08, 0x00, 0x00, 0x00,                         /* height 8 */
+        0x01, 0x00, 0x00, 0x00,                         /* spp 1 */
+        0x01, 0x00, 0x00, 0x00,                         /* queue_pos 1 */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* rays 0 */
+        0xe8, 0x03, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* submitted 1000 */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* started 0 */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* finished 0 */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* elapsed 0 */
+        0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, /* eta -1 */
+        0x01,                                           /* state QUEUED */
+        0x00, 0x00,                                     /* label "" */
+        0x06, 0x00, 'a', '.', 'j', 's', 'o', 'n',       /* scene_name */
+        0x00, 0x00,                                     /* message "" */
+        /* record 1: 85 fixed bytes and 34 of strings */
+        0x02, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 2 */
+        0x64, 0x00, 0x00, 0x00,                         /* priority 100 */
+        0x03, 0x00, 0x00, 0x00,                         /* tiles_done 3 */
+        0x04, 0x00, 0x00, 0x00,                         /* tiles_total 4 */
+        0x10, 0x00, 0x00, 0x00,                         /* width 16 */
+        0x08, 0x00, 0x00, 0x00,                         /* height 8 */
+        0x02, 0x00, 0x00, 0x00,                         /* spp 2 */
+        0x00, 0x00, 0x00, 0x00,                         /* queue_pos 0 */
+        0x00, 0x04, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* rays 1024 */
+        0xd0, 0x07, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* submitted 2000 */
+        0xc4, 0x09, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* started 2500 */
+        0xb8, 0x0b, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* finished 3000 */
+        0xf4, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* elapsed 500 */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* eta 0 */
+        0x05,                                           /* state CANCELLED */
+        0x01, 0x00, 'b',                                /* label */
+        0x06, 0x00, 'b', '.', 'j', 's', 'o', 'n',       /* scene_name */
+        0x15, 0x00, 'c', 'a', 'n', 'c', 'e', 'l', 'l', 'e', 'd', ' ',
+        'b', 'y', ' ', 'u', 'i', 'd', ' ', '1', '0', '0', '0', /* message */
+    };
+    proto_job_info jobs[2], got;
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+    size_t cursor = 0;
+    int n = 0;
+
+    memset(jobs, 0, sizeof jobs);
+    jobs[0].job_id = 1;
+    jobs[0].tiles_total = 4;
+    jobs[0].width = 16;
+    jobs[0].height = 8;
+    jobs[0].spp = 1;
+    jobs[0].queue_pos = 1;
+    jobs[0].submitted_ms = 1000;
+    jobs[0].eta_ms = -1;
+    jobs[0].state = PROTO_JOB_QUEUED;
+    jobs[0].label = proto_str_from("");
+    jobs[0].scene_name = proto_str_from("a.json");
+    jobs[0].message = proto_str_from("");
+    jobs[1].job_id = 2;
+    jobs[1].priority = 100;
+    jobs[1].tiles_done = 3;
+    jobs[1].tiles_total = 4;
+    jobs[1].width = 16;
+    jobs[1].height = 8;
+    jobs[1].spp = 2;
+    jobs[1].rays = 1024;
+    jobs[1].submitted_ms = 2000;
+    jobs[1].started_ms = 2500;
+    jobs[1].finished_ms = 3000;
+    jobs[1].elapsed_ms = 500;
+    jobs[1].eta_ms = 0;
+    jobs[1].state = PROTO_JOB_CANCELLED;
+    jobs[1].label = proto_str_from("b");
+    jobs[1].scene_name = proto_str_from("b.json");
+    jobs[1].message = proto_str_from("cancelled by uid 1000");
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_LIST_REPLY;
+    m.tag = 6;
+    m.u.list_reply.total = 3;
+    m.u.list_reply.count = 2;
+    m.u.list_reply.jobs = jobs;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.list_reply.total == 3 && d.u.list_reply.count == 2);
+    CHECK(d.u.list_reply.records.len == sizeof f - PROTO_HEADER_SIZE - 8);
+    while (n < 2 && proto_list_job(&d.u.list_reply, &cursor, &got) == 1) {
+        CHECK(job_eq(&got, &jobs[n]));
+        n++;
+    }
+    CHECK(n == 2);
+    CHECK(proto_list_job(&d.u.list_reply, &cursor, &got) == 0);
+    free(copy);
+}
+
+/* 7.17: job 17 is cancelled now. */
+TEST(spec_ok)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x4b, 0x00, 0x00, 0x00,     /* OK */
+        0x09, 0x00, 0x00, 0x00, 0x07, 0x00, 0x00, 0x00, /* len 9, tag 7 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0x05,                                           /* state CANCELLED */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_OK;
+    m.tag = 7;
+    m.u.ok.job_id = 17;
+    m.u.ok.state = PROTO_JOB_CANCELLED;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.ok.job_id == 17 && d.u.ok.state == PROTO_JOB_CANCELLED);
+    free(copy);
+}
+
+/* Section 4's table as the spec prints it: number, name, direction and
+ * payload limit of each of the 22 types, and nothing else defined. */
+TEST(spec_type_table)
+{
+    static const struct {
+        uint16_t type;
+        const char *name;
+        int from_client;
+        uint32_t limit;
+    } t[] = {
+        { 0x01, "HELLO", 1, 4096 },
+        { 0x02, "PING", 1, 8 },
+        { 0x03, "SUBMIT", 1, 17525 },
+        { 0x04, "DATA", 1, 1048588 },
+        { 0x05, "SUBMIT_END", 1, 0 },
+        { 0x06, "ATTACH", 1, 524304 },
+        { 0x07, "STATUS", 1, 8 },
+        { 0x08, "LIST", 1, 4 },
+        { 0x09, "CANCEL", 1, 8 },
+        { 0x0a, "SET_PRIORITY", 1, 12 },
+        { 0x40, "ERROR", 0, 4096 },
+        { 0x41, "HELLO_OK", 0, 4096 },
+        { 0x42, "PONG", 0, 8 },
+        { 0x43, "READY", 0, 8 },
+        { 0x44, "ACCEPTED", 0, 16 },
+        { 0x45, "IMAGE_INFO", 0, 43 },
+        { 0x46, "TILE", 0, 16777236 },
+        { 0x47, "PROGRESS", 0, 45 },
+        { 0x48, "END", 0, 1051 },
+        { 0x49, "STATUS_REPLY", 0, 1626 },
+        { 0x4a, "LIST_REPLY", 0, 6660104 },
+        { 0x4b, "OK", 0, 9 },
+    };
+    size_t i, n = sizeof t / sizeof t[0];
+    unsigned type, defined = 0;
+
+    CHECK(n == 22 && NTYPES == 22);
+    for (i = 0; i < n; i++) {
+        const char *name = proto_type_name(t[i].type);
+
+        CHECK(name && !strcmp(name, t[i].name));
+        CHECK(proto_type_from_client(t[i].type) == t[i].from_client);
+        CHECK(proto_type_max_len(t[i].type) == t[i].limit);
+        if (!(name && !strcmp(name, t[i].name) &&
+              proto_type_max_len(t[i].type) == t[i].limit))
+            fprintf(stderr, "  type 0x%02x (%s)\n", t[i].type, t[i].name);
+    }
+    for (type = 0; type <= 0xffff; type++)
+        defined += proto_type_name((uint16_t)type) != NULL;
+    CHECK(defined == 22);
 }
 
 TEST(frame_stream)
@@ -1319,6 +2163,29 @@ int main(void)
     RUN(roundtrip_fields);
     RUN(list_reply_walk);
     RUN(golden_bytes);
+    RUN(spec_hello);
+    RUN(spec_hello_ok);
+    RUN(spec_error);
+    RUN(spec_ping);
+    RUN(spec_pong);
+    RUN(spec_submit);
+    RUN(spec_ready);
+    RUN(spec_data);
+    RUN(spec_submit_end);
+    RUN(spec_accepted);
+    RUN(spec_attach);
+    RUN(spec_status);
+    RUN(spec_list);
+    RUN(spec_cancel);
+    RUN(spec_set_priority);
+    RUN(spec_image_info);
+    RUN(spec_tile);
+    RUN(spec_progress);
+    RUN(spec_end);
+    RUN(spec_status_reply);
+    RUN(spec_list_reply);
+    RUN(spec_ok);
+    RUN(spec_type_table);
     RUN(frame_stream);
     RUN(buf_queue);
     RUN(encode_failure_leaves_buffer);
