@@ -191,29 +191,71 @@ TEST(diffuse_sphere_centre_pixel)
     rt_scene_free(s);
 }
 
-TEST(total_internal_reflection_keeps_energy)
+/*
+ * Total internal reflection against refraction, with a different colour in
+ * every direction that matters, so that mixing the two up shows.
+ *
+ * A glass sheet (the plane z = 0, normal +Z, ior 1.5, transmission 0.5,
+ * black, no mirror) is hit at the origin from below, from inside the glass:
+ * n1 = 1.5, n2 = 1. No lights, ambient 0.5, so every surface a ray reaches
+ * shows its diffuse colour times 0.5 and the sheet itself adds nothing:
+ *   - below, a red floor at z = -10 (the side a reflection goes to);
+ *   - above, a blue background, and a small green sphere (radius 0.5) at
+ *     distance 10 along the direction Snell's law gives at 20 degrees.
+ * Snell: sin t = n1 / n2 * sin i. The critical angle is asin(1 / 1.5) =
+ * 41.81 degrees.
+ *   - At 60 degrees, 1.5 * sin 60 = 1.30 > 1: total internal reflection.
+ *     The transmitted share 0.5 goes into the mirror direction, down to the
+ *     floor: 0.5 * 0.5 * red = (0.25, 0, 0). Refracted instead, it would
+ *     go up (blue or nothing); lost, it would be black.
+ *   - At 20 degrees, sin t = 1.5 * sin 20 = 0.513, t = 30.87 degrees: the
+ *     ray leaves upwards into the green sphere: 0.5 * 0.5 * green =
+ *     (0, 0.25, 0). Reflected instead, it would reach the red floor; not
+ *     bent (t = 20) or bent the wrong way (sin t = sin 20 / 1.5, t = 13.2),
+ *     it would miss the sphere (its centre by 1.9 or 3.0 units) and see blue.
+ */
+TEST(total_internal_reflection_and_refraction)
 {
-    /* a glass sheet (normal +Z); rays from below are "inside" the glass */
-    const char *j =
+    const double ior = 1.5, crit = asin(1 / ior);
+    const double tir = 60 * PI / 180, below = 20 * PI / 180;
+    const double t = asin(ior * sin(below));        /* 30.87 degrees */
+    char j[2048];
+    float c[3];
+    rt_scene *s;
+
+    CHECK(tir > crit && below < crit);
+    CHECK_NEAR(t * 180 / PI, 30.866, 1e-3);
+    snprintf(j, sizeof j,
         "{\"camera\": {\"position\": [0, 0, 5], \"look_at\": [0, 0, 0], \"up\": [0, 1, 0]},"
-        " \"render\": {\"background\": [1, 1, 1]},"
+        " \"render\": {\"background\": [0, 0, 1], \"ambient\": [0.5, 0.5, 0.5]},"
         " \"objects\": [{\"type\": \"plane\", \"size\": [100, 100],"
         "   \"material\": {\"diffuse_color\": [0, 0, 0], \"specular_color\": [0, 0, 0],"
-        "                  \"transmission\": 0.5, \"ior\": 1.5}}]}";
-    rt_scene *s = load(j);
+        "                  \"transmission\": 0.5, \"ior\": %g}},"
+        "  {\"type\": \"plane\", \"size\": [200, 200], \"transform\": {\"translate\": [0, 0, -10]},"
+        "   \"material\": {\"diffuse_color\": [1, 0, 0], \"specular_color\": [0, 0, 0]}},"
+        "  {\"type\": \"sphere\", \"center\": [%.9g, 0, %.9g], \"radius\": 0.5,"
+        "   \"material\": {\"diffuse_color\": [0, 1, 0], \"specular_color\": [0, 0, 0]}}]}",
+        ior, 10 * sin(t), 10 * cos(t));
+    s = load(j);
     CHECK(s);
     if (!s)
         return;
-    float c[3];
-    double a = 60 * PI / 180;       /* beyond the critical 41.8 degrees */
-    trace_at(s, (float)-sin(a), 0, (float)-cos(a), (float)sin(a), 0, (float)cos(a), 1, c);
-    CHECK_NEAR(c[0], 0.5, 1e-6);    /* all of the transmitted share reflected */
-    a = 20 * PI / 180;              /* below it: refracts out */
-    trace_at(s, (float)-sin(a), 0, (float)-cos(a), (float)sin(a), 0, (float)cos(a), 1, c);
-    CHECK_NEAR(c[0], 0.5, 1e-6);
-    /* no depth left: only direct light, which is black here */
-    trace_at(s, (float)-sin(a), 0, (float)-cos(a), (float)sin(a), 0, (float)cos(a), 0, c);
+    /* beyond the critical angle: reflected, onto the red floor */
+    trace_at(s, (float)-sin(tir), 0, (float)-cos(tir), (float)sin(tir), 0,
+             (float)cos(tir), 1, c);
+    CHECK_NEAR(c[0], 0.25, 1e-6);
+    CHECK_NEAR(c[1], 0.0, 1e-6);
+    CHECK_NEAR(c[2], 0.0, 1e-6);
+    /* below it: refracted, bent away from the normal, into the sphere */
+    trace_at(s, (float)-sin(below), 0, (float)-cos(below), (float)sin(below),
+             0, (float)cos(below), 1, c);
     CHECK_NEAR(c[0], 0.0, 1e-6);
+    CHECK_NEAR(c[1], 0.25, 1e-6);
+    CHECK_NEAR(c[2], 0.0, 1e-6);
+    /* no depth left: only direct light, which is black here */
+    trace_at(s, (float)-sin(below), 0, (float)-cos(below), (float)sin(below),
+             0, (float)cos(below), 0, c);
+    CHECK(c[0] == 0.0f && c[1] == 0.0f && c[2] == 0.0f);
     rt_scene_free(s);
 }
 
@@ -295,7 +337,7 @@ int main(void)
     RUN(inverse_square_falloff);
     RUN(shadowed_point_gets_only_ambient);
     RUN(diffuse_sphere_centre_pixel);
-    RUN(total_internal_reflection_keeps_energy);
+    RUN(total_internal_reflection_and_refraction);
     RUN(glass_box_passes_background);
     RUN(no_acne_at_any_scale);
     return test_summary("test_shade");
