@@ -20,7 +20,7 @@
 #include "daemon/log.h"
 #include "daemon/stream.h"
 #include "daemon/upload.h"
-#include "render/exrio.h"
+#include "exrio/exrio.h"
 
 static spool *up_sp;            /* where uploads go */
 
