@@ -7,6 +7,7 @@
  * they mean is up to the code that uses them.
  */
 #include <ctype.h>
+#include <stdint.h>
 #include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -19,7 +20,7 @@
 #include "render/limits.h"
 #include "render/render.h"
 
-enum key_type { K_INT, K_STR, K_LOGLEVEL, K_EMBREE };
+enum key_type { K_INT, K_I64, K_STR, K_LOGLEVEL, K_EMBREE };
 
 typedef struct key {
     const char *name;
@@ -66,6 +67,15 @@ static const key keys[] = {
     {"max_jobs_per_owner", K_INT, OFF(max_jobs_per_owner), 0, 1, 100000,
      DEF(PROTO_MAX_JOBS_PER_OWNER),
      "N", "queued and running jobs of one owner at most"},
+    {"max_job_samples", K_I64, OFF(max_job_samples), 0, 1, 1L << 41,
+     DEF(PROTO_MAX_JOB_SAMPLES),
+     "N", "width x height x spp of one job at most"},
+    {"max_job_output", K_INT, OFF(max_job_output_mib), 0, 1, 1 << 20,
+     DEF(PROTO_MAX_JOB_OUTPUT_MIB),
+     "MIB", "one job's image (its tiles, uncompressed) at most"},
+    {"max_job_time", K_INT, OFF(max_job_time), 0, 0, 365 * 86400,
+     DEF(PROTO_MAX_JOB_TIME_S),
+     "SECONDS", "render time of one job before it fails (0: no limit)"},
     {"handshake_timeout", K_INT, OFF(handshake_timeout), 0, 1, 3600,
      DEF(PROTO_HANDSHAKE_TIMEOUT_S),
      "SECONDS", "time a new connection has to say HELLO"},
@@ -124,6 +134,18 @@ static int set_value(config *c, const key *k, const char *v, char *err,
             return -1;
         }
         *(int *)p = (int)x;
+        return 0;
+    }
+    case K_I64: {
+        char *end;
+        errno = 0;
+        long long x = strtoll(v, &end, 10);
+        if (errno || end == v || *end || x < k->min || x > k->max) {
+            snprintf(err, errlen, "%s: expected an integer %ld..%ld, got '%s'",
+                     k->name, k->min, k->max, v);
+            return -1;
+        }
+        *(int64_t *)p = (int64_t)x;
         return 0;
     }
     case K_EMBREE: {            /* a string the renderer checks first */
@@ -245,6 +267,7 @@ void config_dump(const config *c, FILE *f)
         const char *p = (const char *)c + k->off;
         switch (k->type) {
         case K_INT: fprintf(f, "%s = %d\n", k->name, *(const int *)p); break;
+        case K_I64: fprintf(f, "%s = %lld\n", k->name, (long long)*(const int64_t *)p); break;
         case K_STR:
         case K_EMBREE: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
         case K_LOGLEVEL: fprintf(f, "%s = %s\n", k->name, levels[*(const int *)p]); break;

@@ -7,6 +7,7 @@
 
 #include <limits.h>
 #include <stddef.h>
+#include <stdint.h>
 #include <stdio.h>
 
 #include "render/limits.h"
@@ -23,6 +24,9 @@ typedef struct config {
     int output_budget_mib;      /* pending output of all connections */
     int max_jobs;               /* queued + running, whole daemon */
     int max_jobs_per_owner;     /* queued + running, one owner */
+    int64_t max_job_samples;    /* width x height x spp of one job */
+    int max_job_output_mib;     /* one job's worst-case image */
+    int max_job_time;           /* seconds of rendering, 0: no limit */
     int handshake_timeout;      /* seconds */
     int idle_timeout;           /* seconds */
     int log_level;              /* enum log_level */

@@ -243,6 +243,18 @@ static void stop_clock(job *j)
     }
 }
 
+/* Whether j has rendered for longer than max_job_time, over all its runs.
+ * Called with J.lock held. */
+static int over_time(const job *j)
+{
+    if (J.cfg.max_job_time_s <= 0)
+        return 0;
+    uint64_t ms = j->run_elapsed_base;
+    if (j->run_start > 0)
+        ms += (uint64_t)((mono() - j->run_start) * 1000.0);
+    return ms > (uint64_t)J.cfg.max_job_time_s * 1000;
+}
+
 /* Called with J.lock held: moves j to a final state. The caller saves the
  * metadata after unlocking. */
 static void finish(job *j, uint8_t state, const char *msg)
@@ -857,6 +869,36 @@ static uint32_t jobs_ahead(int32_t priority, uint64_t id)
     return ahead;
 }
 
+/* Whether the job of m is within the per-job work limits (config
+ * max_job_samples and max_job_output): 0, or -1 with err saying which and
+ * by how much. */
+static int work_check(const spool_meta *m, char *err, size_t errlen)
+{
+    pthread_mutex_lock(&J.lock);
+    int64_t max_samples = J.cfg.max_job_samples;
+    uint64_t max_out = J.cfg.max_job_output;
+    pthread_mutex_unlock(&J.lock);
+    uint64_t samples = (uint64_t)m->info.width * (uint64_t)m->info.height * m->spp;
+    int fl = m->info.pixel_type == EXRIO_FLOAT;
+    uint64_t out = (uint64_t)m->info.width * (uint64_t)m->info.height * 4 * (fl ? 4 : 2);
+    if (samples > (uint64_t)max_samples) {
+        snprintf(err, errlen, "%dx%d at %u spp is %" PRIu64 " samples; this "
+                 "server takes at most %" PRId64 " per job (max_job_samples): "
+                 "lower the resolution or the samples", m->info.width,
+                 m->info.height, m->spp, samples, max_samples);
+        return -1;
+    }
+    if (out > max_out) {
+        snprintf(err, errlen, "a %dx%d %s image is %" PRIu64 " MiB uncompressed; "
+                 "this server takes at most %" PRIu64 " MiB per job "
+                 "(max_job_output): %s", m->info.width, m->info.height,
+                 fl ? "float" : "half", (out + (1u << 20) - 1) >> 20, max_out >> 20,
+                 fl ? "use half floats, or a smaller image" : "use a smaller image");
+        return -1;
+    }
+    return 0;
+}
+
 static void intake_one(jobs_submission *s)
 {
     char err[1024];
@@ -918,6 +960,11 @@ static void intake_one(jobs_submission *s)
     if (exrio_info_check(&m->info, err, sizeof err) < 0) {
         rt_scene_free(built);
         reject(s, PROTO_E_BAD_REQUEST, err);
+        return;
+    }
+    if (work_check(m, err, sizeof err) < 0) {
+        rt_scene_free(built);
+        reject(s, PROTO_E_LIMIT, err);
         return;
     }
     m->id = spool_next_id(J.sp, err, sizeof err);
@@ -1280,12 +1327,12 @@ static job *find_active(uint64_t id, uint8_t *state, proto_err *err)
     return j;
 }
 
-int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
+/* Ends active job j in state (CANCELLED, or FAILED by a limit) with why:
+ * its tiles being rendered stop at once, its metadata is saved. Called
+ * with J.lock held; returns with it released. */
+static void stop_job(job *j, uint8_t state, const char *why)
 {
-    job *j = find_active(id, state, err);
-    if (!j)
-        return -1;
-    finish(j, PROTO_JOB_CANCELLED, why);
+    finish(j, state, why);
     atomic_store(&j->abort, 1);     /* tiles being rendered stop at once */
     rt_scene *drop = NULL;
     if (j->ninflight == 0 && !j->loading) {
@@ -1294,17 +1341,48 @@ int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
     }
     int loading = j->loading;       /* then the loader drops the upload */
     j->refs++;
-    *state = j->m.state;
     pthread_mutex_unlock(&J.lock);
     rt_scene_free(drop);
     save_meta(j);
     if (!loading)
         drop_upload(j);
-    log_info("job %" PRIu64 " cancelled: %s", id, why);
     pthread_mutex_lock(&J.lock);
     unref(j);
     pthread_mutex_unlock(&J.lock);
+}
+
+int jobs_cancel(uint64_t id, const char *why, uint8_t *state, proto_err *err)
+{
+    job *j = find_active(id, state, err);
+    if (!j)
+        return -1;
+    stop_job(j, PROTO_JOB_CANCELLED, why);
+    *state = PROTO_JOB_CANCELLED;
+    log_info("job %" PRIu64 " cancelled: %s", id, why);
     return 0;
+}
+
+/* Fails every job that has rendered past max_job_time (a tile that runs
+ * long is not waited for). */
+static void fail_overtime(void)
+{
+    for (;;) {
+        pthread_mutex_lock(&J.lock);
+        job *j = J.head;
+        while (j && !(active(j) && j->run_start > 0 && over_time(j)))
+            j = j->next;
+        if (!j) {
+            pthread_mutex_unlock(&J.lock);
+            return;
+        }
+        char msg[160];
+        snprintf(msg, sizeof msg, "the render time limit of %d s (max_job_time) "
+                 "ran out with %u of %u tiles rendered", J.cfg.max_job_time_s,
+                 spool_tiles_count(j->tiles), j->ntiles);
+        uint64_t id = j->m.id;
+        stop_job(j, PROTO_JOB_FAILED, msg);
+        log_warnx("job %" PRIu64 " failed: %s", id, msg);
+    }
 }
 
 int jobs_set_priority(uint64_t id, int32_t prio, uint8_t *state, proto_err *err)
@@ -1355,6 +1433,7 @@ int64_t jobs_tile_read(job *j, uint32_t i, uint8_t *buf, size_t cap)
 int jobs_expire(int64_t now_ms)
 {
     int n = 0;
+    fail_overtime();
     pthread_mutex_lock(&J.lock);
     int64_t keep_ms = (int64_t)J.cfg.retention_s * 1000;
     for (job **p = &J.head; *p;) {

@@ -67,6 +67,9 @@ typedef struct jobs_config {
     int max_jobs;               /* queued + running */
     int max_jobs_per_owner;
     int retention_s;
+    int64_t max_job_samples;    /* width x height x spp */
+    uint64_t max_job_output;    /* bytes of the worst-case image */
+    int max_job_time_s;         /* rendering, 0: no limit */
 } jobs_config;
 
 /* Recovers the spool (every job in it comes back: finished ones stay
@@ -133,7 +136,9 @@ uint32_t jobs_ntiles(job *j);
 int jobs_tile_done(job *j, uint32_t i);
 int64_t jobs_tile_read(job *j, uint32_t i, uint8_t *buf, size_t cap);
 
-/* Removes finished jobs past their retention; returns how many. */
+/* Fails jobs that have rendered past max_job_time, and removes finished
+ * jobs past their retention; returns how many were removed. Call every
+ * second or so. */
 int jobs_expire(int64_t now_ms);
 
 /* Queue control. Paused: workers take no new tile (those being rendered

@@ -411,6 +411,9 @@ static jobs_config jobs_cfg_of(const config *c)
     jc.max_jobs = c->max_jobs;
     jc.max_jobs_per_owner = c->max_jobs_per_owner;
     jc.retention_s = c->retention;
+    jc.max_job_samples = c->max_job_samples;
+    jc.max_job_output = (uint64_t)c->max_job_output_mib << 20;
+    jc.max_job_time_s = c->max_job_time;
     return jc;
 }
 

@@ -216,6 +216,16 @@ size_t exrio_tile_raw_bytes(const exrio_info *info, int tx, int ty)
     return (size_t)w * (size_t)h * 4 * (info->pixel_type == EXRIO_FLOAT ? 4 : 2);
 }
 
+uint64_t exrio_worst_bytes(const exrio_info *info)
+{
+    uint64_t tiles = (uint64_t)exrio_tiles_x(info) * (uint64_t)exrio_tiles_y(info);
+    uint64_t pixels = (uint64_t)info->width * (uint64_t)info->height;
+    /* the pixels raw, each chunk's 20-byte head (tile x, y, levels, size)
+     * and 8-byte offset, and the header with room to spare */
+    return pixels * 4 * (info->pixel_type == EXRIO_FLOAT ? 4 : 2) +
+           tiles * (20 + 8) + 64 * 1024;
+}
+
 static int tile_in_range(const exrio_info *info, int tx, int ty)
 {
     return tx >= 0 && tx < exrio_tiles_x(info) && ty >= 0 && ty < exrio_tiles_y(info);

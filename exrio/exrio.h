@@ -80,6 +80,11 @@ void exrio_tile_rect(const exrio_info *info, int tx, int ty,
  * larger, and exrio_writer_put refuses one that is. */
 size_t exrio_tile_raw_bytes(const exrio_info *info, int tx, int ty);
 
+/* The largest file (and the most tile bytes in a spool) an image of info
+ * can take: every chunk stored raw, plus chunk heads, the offset table and
+ * the header. */
+uint64_t exrio_worst_bytes(const exrio_info *info);
+
 /*
  * Turns tiles into the chunk bytes an EXR file stores. Owns an OpenEXR
  * context whose output is discarded, so encoding touches no file. Use one

@@ -158,6 +158,16 @@
  * authentication exists): one user cannot starve the others. */
 #define PROTO_MAX_JOBS_PER_OWNER 64
 
+/* One job's work (config max_job_samples, max_job_output, max_job_time):
+ * the format allows 16384 x 16384 at 4096 spp (10^12 samples, days of
+ * rendering, 4 GiB of float tiles); a shared host accepts less by default.
+ * 2^34 samples is 4K UHD at 2048 spp; 2048 MiB is 16384 x 16384 in half
+ * floats; a day of rendering. A job beyond them is refused with LIMIT, or
+ * fails when its rendering time runs out. */
+#define PROTO_MAX_JOB_SAMPLES   17179869184
+#define PROTO_MAX_JOB_OUTPUT_MIB 2048
+#define PROTO_MAX_JOB_TIME_S    86400
+
 /* Seconds from accept to a complete HELLO: a port scanner or a stuck peer
  * must not hold a connection slot. */
 #define PROTO_HANDSHAKE_TIMEOUT_S   10

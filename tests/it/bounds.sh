@@ -79,6 +79,40 @@ check "strangers cannot lock the owner of a job out (bounds.py reserve)" bounds_
 stop_daemon
 unset D_SPOOL
 
+# --- work: per-job limits refuse a job that would take days or gigabytes ----
+cat >"$T_TMP/work.conf" <<EOF
+max_job_time = 1
+EOF
+D_SPOOL=$T_TMP/spool-work
+start_daemon --config "$T_TMP/work.conf" --threads 1 || { fail "daemon start"; finish bounds; exit 1; }
+TESSERA_SERVER=$D_ADDR; export TESSERA_SERVER
+# 16384 x 16384 x 4096 = 1.1e12 samples > 2^34 (the default max_job_samples)
+"$TESSERA" submit scenes/tiny.json --width 16384 --height 16384 --spp 4096 \
+    --detach >"$T_TMP/w1.out" 2>"$T_TMP/w1.err"
+check "16384x16384 at 4096 spp is refused (exit 69)" test $? -eq 69
+check "... by max_job_samples, with the figures" grep -q \
+    '16384x16384 at 4096 spp is 1099511627776 samples.*max_job_samples.*LIMIT' "$T_TMP/w1.err"
+# 16384^2 pixels x 4 channels x 4 bytes = 4096 MiB > 2048 MiB (max_job_output)
+"$TESSERA" submit scenes/tiny.json --width 16384 --height 16384 --float \
+    --detach >"$T_TMP/w2.out" 2>"$T_TMP/w2.err"
+check "16384x16384 in float is refused (exit 69)" test $? -eq 69
+check "... by max_job_output, 4096 MiB" grep -q \
+    'float image is 4096 MiB uncompressed.*at most 2048 MiB per job (max_job_output)' "$T_TMP/w2.err"
+hold_queue
+check "the same in half floats, 2048 MiB, fits (detached)" \
+    "$TESSERA" -q submit scenes/tiny.json --width 16384 --height 16384 --spp 1 --detach
+BIG=$(cat "$T_TMP/out")
+check "cancel it" "$TESSERA" -q cancel "$BIG"
+release_queue
+# about 5e8 camera rays on one thread: far more than the one second allowed
+"$TESSERA" --json submit scenes/spheres.json --width 1920 --height 1080 --spp 256 \
+    -o "$T_TMP/long.exr" >"$T_TMP/w3.out" 2>"$T_TMP/w3.err"
+check "a job past max_job_time fails (exit 1)" test $? -eq 1
+check "... saying the render time limit ran out" grep -q \
+    'render time limit of 1 s (max_job_time) ran out with [0-9]* of 510 tiles' "$T_TMP/w3.out" "$T_TMP/w3.err"
+stop_daemon
+unset D_SPOOL
+
 if [ -n "${TESSERA_SAN:-}" ] || echo "$B" | grep -q san; then
     echo "bounds: the memory attacks skipped under a sanitizer build"
     finish bounds; exit
