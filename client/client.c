@@ -1,9 +1,10 @@
 /*
  * client.c -- the client's plumbing: errors and the exit statuses they map
- * to, notes on stderr, clocks, signals, job ids and random tokens.
+ * to, clocks, signals, job ids, random tokens and UTF-8.
  *
- * It owns no connection and no file; everything here is small and shared
- * by the commands. The exit status table itself is printed by main.c's
+ * It owns no connection and no file and prints nothing (ui.c does);
+ * everything here is small and shared by the other files, and it calls
+ * none of them. The exit status table itself is printed by main.c's
  * --help and follows sysexits.h.
  */
 #include <errno.h>
@@ -19,9 +20,6 @@
 #include <unistd.h>
 
 #include "client/client.h"
-
-int client_quiet;
-int client_json;
 
 static volatile sig_atomic_t got_signal;
 
@@ -106,43 +104,6 @@ void client_err_server(client_err *e, const proto_error *er)
         e->lost = 1;
 }
 
-void client_err_print(const client_err *e)
-{
-    progress_suspend();
-    fprintf(stderr, "tessera: %s\n", e->msg);
-}
-
-/* One "tessera: ..." line on stderr, with the progress bar out of the way. */
-static void say(const char *fmt, va_list ap)
-{
-    progress_suspend();
-    fputs("tessera: ", stderr);
-    vfprintf(stderr, fmt, ap);
-    fputc('\n', stderr);
-}
-
-void client_note(const char *fmt, ...)
-{
-    va_list ap;
-
-    if (client_quiet || client_json)
-        return;
-    va_start(ap, fmt);
-    say(fmt, ap);
-    va_end(ap);
-}
-
-void client_warn(const char *fmt, ...)
-{
-    va_list ap;
-
-    if (client_quiet)
-        return;
-    va_start(ap, fmt);
-    say(fmt, ap);
-    va_end(ap);
-}
-
 int64_t client_now_ms(void)
 {
     struct timespec ts;
@@ -223,20 +184,6 @@ int client_random_token(uint64_t *out, client_err *e)
     } while (v == 0);
     *out = v;
     return 0;
-}
-
-int client_fail(const client_err *e, uint64_t job)
-{
-    client_err_print(e);
-    if (client_json) {
-        jsonout_begin("error");
-        if (job)
-            jsonout_u64("job", job);
-        jsonout_i64("exit", e->status);
-        jsonout_cstr("message", e->msg);
-        jsonout_end();
-    }
-    return e->status;
 }
 
 size_t client_utf8_seq(const unsigned char *s, size_t n)

@@ -11,7 +11,10 @@
  */
 #include <string.h>
 
-#include "client/client.h"
+#include "client/cmd.h"
+#include "client/output.h"
+#include "client/stream.h"
+#include "client/ui.h"
 
 int cmd_fetch(const client_opts *o, const net_addr *a)
 {
@@ -26,5 +29,5 @@ int cmd_fetch(const client_opts *o, const net_addr *a)
         rc = stream_follow(job, PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS, out,
                            a, &e);
     output_free(out);
-    return rc < 0 ? client_fail(&e, job) : rc;
+    return rc < 0 ? ui_fail(&e, job) : rc;
 }

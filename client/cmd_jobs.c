@@ -13,7 +13,9 @@
 #include <string.h>
 #include <time.h>
 
-#include "client/client.h"
+#include "client/cmd.h"
+#include "client/net.h"
+#include "client/ui.h"
 
 #define LABEL_COLS  24      /* the label column of `tessera list` */
 
@@ -51,26 +53,26 @@ static int percent(const proto_job_info *j)
 
 static void json_job(const proto_job_info *j)
 {
-    jsonout_begin(NULL);
-    jsonout_u64("job", j->job_id);
-    jsonout_cstr("state", proto_state_name(j->state));
-    jsonout_i64("priority", j->priority);
-    jsonout_u64("tiles_done", j->tiles_done);
-    jsonout_u64("tiles_total", j->tiles_total);
-    jsonout_u64("width", j->width);
-    jsonout_u64("height", j->height);
-    jsonout_u64("spp", j->spp);
-    jsonout_u64("queue_pos", j->queue_pos);
-    jsonout_u64("rays", j->rays);
-    jsonout_i64("submitted_ms", j->submitted_ms);
-    jsonout_i64("started_ms", j->started_ms);
-    jsonout_i64("finished_ms", j->finished_ms);
-    jsonout_u64("elapsed_ms", j->elapsed_ms);
-    jsonout_i64("eta_ms", j->eta_ms);
-    jsonout_str("label", j->label.ptr, j->label.len);
-    jsonout_str("scene", j->scene_name.ptr, j->scene_name.len);
-    jsonout_str("message", j->message.ptr, j->message.len);
-    jsonout_end();
+    ui_json_begin(NULL);
+    ui_json_u64("job", j->job_id);
+    ui_json_cstr("state", proto_state_name(j->state));
+    ui_json_i64("priority", j->priority);
+    ui_json_u64("tiles_done", j->tiles_done);
+    ui_json_u64("tiles_total", j->tiles_total);
+    ui_json_u64("width", j->width);
+    ui_json_u64("height", j->height);
+    ui_json_u64("spp", j->spp);
+    ui_json_u64("queue_pos", j->queue_pos);
+    ui_json_u64("rays", j->rays);
+    ui_json_i64("submitted_ms", j->submitted_ms);
+    ui_json_i64("started_ms", j->started_ms);
+    ui_json_i64("finished_ms", j->finished_ms);
+    ui_json_u64("elapsed_ms", j->elapsed_ms);
+    ui_json_i64("eta_ms", j->eta_ms);
+    ui_json_str("label", j->label.ptr, j->label.len);
+    ui_json_str("scene", j->scene_name.ptr, j->scene_name.len);
+    ui_json_str("message", j->message.ptr, j->message.len);
+    ui_json_end();
 }
 
 static void print_status(const proto_job_info *j)
@@ -157,11 +159,11 @@ static int ask(const net_addr *a, net_conn **c, proto_msg *m, uint16_t want,
 
     *c = net_open(a, &e);
     if (!*c)
-        return client_fail(&e, job);
+        return ui_fail(&e, job);
     if (net_request(*c, m, want, r, CLIENT_REPLY_MS, &e) < 0) {
         net_close(*c);
         *c = NULL;
-        return client_fail(&e, job);
+        return ui_fail(&e, job);
     }
     return 0;
 }
@@ -185,7 +187,7 @@ int cmd_jobs_status(const client_opts *o, const net_addr *a)
     m.u.job.job_id = job_arg(o);
     if ((rc = ask(a, &c, &m, PROTO_STATUS_REPLY, &r, m.u.job.job_id)) != 0)
         return rc;
-    if (client_json)
+    if (ui_json_mode())
         json_job(&r.u.status);
     else
         print_status(&r.u.status);
@@ -206,21 +208,21 @@ int cmd_jobs_list(const client_opts *o, const net_addr *a)
     m.u.list.state_mask = o->state_mask;
     if ((rc = ask(a, &c, &m, PROTO_LIST_REPLY, &r, 0)) != 0)
         return rc;
-    if (!client_json && r.u.list_reply.count > 0) {
+    if (!ui_json_mode() && r.u.list_reply.count > 0) {
         printf("%6s  %-9s  %4s  %8s  %-11s  %4s  %-*s  %s\n", "ID", "STATE",
                "PRI", "PROGRESS", "SIZE", "SPP", LABEL_COLS, "LABEL", "SUBMITTED");
     }
     while (proto_list_job(&r.u.list_reply, &cur, &j)) {
-        if (client_json)
+        if (ui_json_mode())
             json_job(&j);
         else
             print_row(&j);
     }
     if (r.u.list_reply.count < r.u.list_reply.total)
-        client_note("showing the first %u of %u jobs",
-                    (unsigned)r.u.list_reply.count, (unsigned)r.u.list_reply.total);
+        ui_note("showing the first %u of %u jobs",
+                (unsigned)r.u.list_reply.count, (unsigned)r.u.list_reply.total);
     else if (r.u.list_reply.total == 0)
-        client_note("no jobs");
+        ui_note("no jobs");
     fflush(stdout);
     net_close(c);
     return 0;
@@ -229,14 +231,14 @@ int cmd_jobs_list(const client_opts *o, const net_addr *a)
 /* CANCEL and SET_PRIORITY both answer OK with the job's state. */
 static void print_ok(const proto_ok *ok, const char *what, int32_t priority)
 {
-    if (client_json) {
-        jsonout_begin(NULL);
-        jsonout_u64("job", ok->job_id);
-        jsonout_cstr("state", proto_state_name(ok->state));
+    if (ui_json_mode()) {
+        ui_json_begin(NULL);
+        ui_json_u64("job", ok->job_id);
+        ui_json_cstr("state", proto_state_name(ok->state));
         if (!strcmp(what, "priority"))
-            jsonout_i64("priority", priority);
-        jsonout_end();
-    } else if (!client_quiet) {
+            ui_json_i64("priority", priority);
+        ui_json_end();
+    } else if (!ui_quiet_mode()) {
         if (!strcmp(what, "priority"))
             printf("job %" PRIu64 ": priority %d (%s)\n", ok->job_id,
                    (int)priority, proto_state_name(ok->state));

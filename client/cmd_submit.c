@@ -17,7 +17,12 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "client/client.h"
+#include "client/cmd.h"
+#include "client/net.h"
+#include "client/output.h"
+#include "client/scene.h"
+#include "client/stream.h"
+#include "client/ui.h"
 
 typedef struct submission {
     const scene_upload *scene;
@@ -153,23 +158,23 @@ static void report_accepted(const submission *sb, const client_opts *o)
     const proto_accepted *a = &sb->accepted;
     int existing = (a->flags & PROTO_ACCEPTED_EXISTING) != 0;
 
-    if (client_json) {
-        jsonout_begin("accepted");
-        jsonout_u64("job", a->job_id);
-        jsonout_bool("existing", existing);
-        jsonout_u64("queue_pos", a->queue_pos);
+    if (ui_json_mode()) {
+        ui_json_begin("accepted");
+        ui_json_u64("job", a->job_id);
+        ui_json_bool("existing", existing);
+        ui_json_u64("queue_pos", a->queue_pos);
         if (sb->scene->name[0])
-            jsonout_cstr("scene", sb->scene->name);
-        jsonout_end();
+            ui_json_cstr("scene", sb->scene->name);
+        ui_json_end();
     } else if (o->detach) {
         /* the id is this command's output: printed even with --quiet */
         printf("%" PRIu64 "\n", a->job_id);
         fflush(stdout);
     } else if (a->queue_pos) {
-        client_note("job %" PRIu64 " accepted, queue position %u", a->job_id,
-                    (unsigned)a->queue_pos);
+        ui_note("job %" PRIu64 " accepted, queue position %u", a->job_id,
+                (unsigned)a->queue_pos);
     } else {
-        client_note("job %" PRIu64 " accepted", a->job_id);
+        ui_note("job %" PRIu64 " accepted", a->job_id);
     }
 }
 
@@ -215,7 +220,7 @@ int cmd_submit(const client_opts *o, const net_addr *a)
             e.status = EX_TEMPFAIL;
             goto fail;
         }
-        client_warn("%s; reconnecting to submit again", e.msg);
+        ui_warn("%s; reconnecting to submit again", e.msg);
         net_close(c);
         if (!(c = net_open_retry(a, CLIENT_RECONNECT_MS - (now - lost_since), &e)))
             goto fail;
@@ -227,7 +232,7 @@ int cmd_submit(const client_opts *o, const net_addr *a)
         goto done;
     }
 
-    progress_start(job);
+    ui_progress_start(job);
     /* the stream's flags are the SUBMIT's stream bits only: FILES is about
      * the upload, and ATTACH (a resume after a reconnect) refuses it */
     stream_init(&st, job, sb.msg.u.submit.flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS),
@@ -248,14 +253,14 @@ fail:
     net_close(c);
     scene_free(&scene);
     free(sb.chunk);
-    rc = client_fail(&e, job);
+    rc = ui_fail(&e, job);
     if (job)
-        fprintf(stderr, "tessera: job %" PRIu64 " %s on the server; "
-                "`tessera fetch %" PRIu64 " -o %s` gets the image later\n", job,
+        ui_error("job %" PRIu64 " %s on the server; `tessera fetch %" PRIu64
+                 " -o %s` gets the image later", job,
                 rc >= 128 ? "keeps rendering" : "is still", job,
                 o->output ? o->output : "OUT.exr");
     else if (rc >= 128 && sb.sent_end)
-        fprintf(stderr, "tessera: the job may have been created before the "
-                "interruption: see `tessera list`\n");
+        ui_error("the job may have been created before the interruption: see "
+                 "`tessera list`");
     return rc;
 }

@@ -9,7 +9,9 @@
  */
 #include <string.h>
 
-#include "client/client.h"
+#include "client/cmd.h"
+#include "client/stream.h"
+#include "client/ui.h"
 
 int cmd_wait(const client_opts *o, const net_addr *a)
 {
@@ -18,5 +20,5 @@ int cmd_wait(const client_opts *o, const net_addr *a)
 
     client_parse_job(o->args[0], &job);     /* main checked it */
     int rc = stream_follow(job, PROTO_STREAM_PROGRESS, NULL, a, &e);
-    return rc < 0 ? client_fail(&e, job) : rc;
+    return rc < 0 ? ui_fail(&e, job) : rc;
 }

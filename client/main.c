@@ -16,7 +16,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "client/client.h"
+#include "client/cmd.h"
+#include "client/ui.h"
 #include "render/exrio.h"
 
 enum cmd { C_SUBMIT, C_STATUS, C_LIST, C_WAIT, C_CANCEL, C_PRIORITY, C_FETCH,
@@ -439,20 +440,19 @@ static int run(int argc, char **argv, seen *opts)
                                "'%s'", o.args[1]);
         o.priority = (int32_t)v;
     }
-    if (cmd == C_SUBMIT && o.detach && o.output && !o.quiet && !o.json)
-        fprintf(stderr, "tessera: --detach: %s is not written now; `tessera "
-                "fetch JOB -o %s` writes it\n", o.output, o.output);
+    ui_init((o.quiet ? UI_QUIET : 0) | (o.json ? UI_JSON : 0));
+    if (cmd == C_SUBMIT && o.detach && o.output)
+        ui_note("--detach: %s is not written now; `tessera fetch JOB -o %s` "
+                "writes it", o.output, o.output);
     if ((cmd == C_SUBMIT && !o.detach && !o.output) || (cmd == C_FETCH && !o.output))
         return usage_error("%s: no output file (-o OUT.exr)%s", commands[cmd].name,
                            cmd == C_SUBMIT ? ", or --detach" : "");
 
     if (server ? net_addr_parse(server, &addr, &e) < 0
                : net_addr_default(&addr, &e) < 0) {
-        client_err_print(&e);
+        ui_error("%s", e.msg);
         return EX_USAGE;
     }
-    client_json = o.json;
-    client_quiet = o.quiet;
     client_signals_install();
     return commands[cmd].run(&o, &addr);
 }

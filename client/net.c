@@ -25,7 +25,8 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "client/client.h"
+#include "client/net.h"
+#include "client/ui.h"
 
 /* Receive buffer to start with: most frames fit; tiles grow it. */
 #define RBUF_INITIAL    (64u * 1024u)
@@ -364,7 +365,7 @@ net_conn *net_open_retry(const net_addr *a, int64_t budget_ms, client_err *e)
         }
         if (pause > end - now)
             pause = end - now;
-        client_warn("%s; retrying in %.1f s", e->msg, (double)pause / 1000.0);
+        ui_warn("%s; retrying in %.1f s", e->msg, (double)pause / 1000.0);
         struct timespec ts = {.tv_sec = pause / 1000,
                               .tv_nsec = (pause % 1000) * 1000000};
         while (nanosleep(&ts, &ts) < 0 && errno == EINTR)

@@ -21,7 +21,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "client/client.h"
+#include "client/output.h"
 #include "render/exrio.h"
 #include "render/outfile.h"
 

@@ -26,7 +26,7 @@
 #include <linux/magic.h>
 #include <unistd.h>
 
-#include "client/client.h"
+#include "client/scene.h"
 
 /* Deeper than this is not worth following: the daemon's parser refuses it
  * (jansson's depth limit is 2048) before it looks at any mesh file. */

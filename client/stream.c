@@ -17,10 +17,17 @@
 #include <stdio.h>
 #include <string.h>
 
-#include "client/client.h"
+#include "client/net.h"
+#include "client/output.h"
+#include "client/stream.h"
+#include "client/ui.h"
 #include "render/exrio.h"
 
 #define RECV_SLICE_MS   250     /* wake up this often for the ETA display */
+
+/* A stream with PROGRESS hears from the daemon at least every 30 s
+ * (PROTO_PROGRESS_MAX_S); this much silence means the link is dead. */
+#define STREAM_SILENCE_MS   90000
 
 void stream_init(stream_ctx *s, uint64_t job, uint32_t flags, uint32_t tag,
                  output *out)
@@ -69,18 +76,18 @@ static int same_info(const proto_image_info *a, const proto_image_info *b)
 
 static void json_info(const proto_image_info *ii)
 {
-    jsonout_begin("info");
-    jsonout_u64("job", ii->job_id);
-    jsonout_u64("width", ii->width);
-    jsonout_u64("height", ii->height);
-    jsonout_u64("tile_w", ii->tile_w);
-    jsonout_u64("tile_h", ii->tile_h);
-    jsonout_u64("tiles_total", (uint64_t)ii->tiles_x * ii->tiles_y);
-    jsonout_u64("spp", ii->spp);
-    jsonout_u64("depth", ii->depth);
-    jsonout_cstr("pixel_type", ii->pixel_type == PROTO_PIXEL_HALF ? "half" : "float");
-    jsonout_cstr("compression", exrio_compression_name(ii->compression));
-    jsonout_end();
+    ui_json_begin("info");
+    ui_json_u64("job", ii->job_id);
+    ui_json_u64("width", ii->width);
+    ui_json_u64("height", ii->height);
+    ui_json_u64("tile_w", ii->tile_w);
+    ui_json_u64("tile_h", ii->tile_h);
+    ui_json_u64("tiles_total", (uint64_t)ii->tiles_x * ii->tiles_y);
+    ui_json_u64("spp", ii->spp);
+    ui_json_u64("depth", ii->depth);
+    ui_json_cstr("pixel_type", ii->pixel_type == PROTO_PIXEL_HALF ? "half" : "float");
+    ui_json_cstr("compression", exrio_compression_name(ii->compression));
+    ui_json_end();
 }
 
 static int on_info(stream_ctx *s, const proto_msg *m, client_err *e)
@@ -106,7 +113,7 @@ static int on_info(stream_ctx *s, const proto_msg *m, client_err *e)
         s->have_info = 1;
         if (s->out && output_begin(s->out, ii, e) < 0)
             return -1;
-        if (client_json)
+        if (ui_json_mode())
             json_info(ii);
     }
     s->info_here = 1;
@@ -126,7 +133,7 @@ static int on_tile(stream_ctx *s, const proto_msg *m, client_err *e)
     if (output_put(s->out, m->u.tile.tx, m->u.tile.ty, m->u.tile.chunk.ptr,
                    m->u.tile.chunk.len, e) < 0)
         return -1;
-    progress_tile(output_tiles_written(s->out), s->info.tiles_x * s->info.tiles_y);
+    ui_progress_tile(output_tiles_written(s->out), s->info.tiles_x * s->info.tiles_y);
     return 0;
 }
 
@@ -139,7 +146,7 @@ static int on_progress(stream_ctx *s, const proto_msg *m, client_err *e)
     if (p->job_id != s->job_id ||
         p->tiles_total != s->info.tiles_x * s->info.tiles_y)
         return bad(e, m, "job or tile count differ from IMAGE_INFO in");
-    progress_update(p, s->out ? output_tiles_written(s->out) : UINT32_MAX);
+    ui_progress_update(p, s->out ? output_tiles_written(s->out) : UINT32_MAX);
     return 0;
 }
 
@@ -192,12 +199,12 @@ int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e)
         int r = net_recv(*c, &m, RECV_SLICE_MS, e);
         int64_t now = client_now_ms();
         if (r == 0) {
-            progress_tick();
+            ui_progress_tick();
             if ((s->flags & PROTO_STREAM_PROGRESS) &&
-                now - last_rx > CLIENT_STREAM_SILENCE_MS) {
+                now - last_rx > STREAM_SILENCE_MS) {
                 client_err_set(e, EX_TEMPFAIL, "%s: no word from the server "
                                "for %d s", net_where(*c),
-                               CLIENT_STREAM_SILENCE_MS / 1000);
+                               STREAM_SILENCE_MS / 1000);
                 e->lost = 1;
                 goto reconnect;
             }
@@ -222,7 +229,7 @@ reconnect:
             e->status = EX_TEMPFAIL;
             return -1;
         }
-        client_warn("%s; reconnecting", e->msg);
+        ui_warn("%s; reconnecting", e->msg);
         net_close(*c);
         *c = net_open_retry(a, budget, e);
         if (!*c)
@@ -240,47 +247,46 @@ int stream_result(stream_ctx *s, client_err *e)
     const char *state = proto_state_name(s->end_state);
 
     if (s->end_state == PROTO_JOB_DONE && s->out && output_commit(s->out, e) < 0) {
-        progress_suspend();
+        ui_progress_suspend();
         return -1;
     }
     if (s->end_state == PROTO_JOB_DONE && s->have_info)
         /* the last PROGRESS may have been paced away: done is 100% */
-        progress_tile(s->info.tiles_x * s->info.tiles_y,
-                      s->info.tiles_x * s->info.tiles_y);
-    progress_finish();
-    if (client_json) {
-        jsonout_begin(state);
-        jsonout_u64("job", s->job_id);
-        jsonout_u64("rays", s->end_rays);
-        jsonout_u64("elapsed_ms", s->end_elapsed_ms);
+        ui_progress_tile(s->info.tiles_x * s->info.tiles_y,
+                         s->info.tiles_x * s->info.tiles_y);
+    ui_progress_finish();
+    if (ui_json_mode()) {
+        ui_json_begin(state);
+        ui_json_u64("job", s->job_id);
+        ui_json_u64("rays", s->end_rays);
+        ui_json_u64("elapsed_ms", s->end_elapsed_ms);
         if (s->out)
-            jsonout_u64("tiles_received", output_tiles_written(s->out));
+            ui_json_u64("tiles_received", output_tiles_written(s->out));
         if (s->end_state == PROTO_JOB_DONE && s->out)
-            jsonout_cstr("output", output_path(s->out));
+            ui_json_cstr("output", output_path(s->out));
         if (s->end_message[0])
-            jsonout_cstr("message", s->end_message);
-        jsonout_end();
+            ui_json_cstr("message", s->end_message);
+        ui_json_end();
     }
     switch (s->end_state) {
     case PROTO_JOB_DONE:
         if (s->out)
-            client_note("job %" PRIu64 " done: %.3g rays in %.1f s; wrote %s",
-                        s->job_id, (double)s->end_rays,
-                        (double)s->end_elapsed_ms / 1000.0, output_path(s->out));
+            ui_note("job %" PRIu64 " done: %.3g rays in %.1f s; wrote %s",
+                    s->job_id, (double)s->end_rays,
+                    (double)s->end_elapsed_ms / 1000.0, output_path(s->out));
         else
-            client_note("job %" PRIu64 " done: %.3g rays in %.1f s", s->job_id,
-                        (double)s->end_rays, (double)s->end_elapsed_ms / 1000.0);
+            ui_note("job %" PRIu64 " done: %.3g rays in %.1f s", s->job_id,
+                    (double)s->end_rays, (double)s->end_elapsed_ms / 1000.0);
         return 0;
     case PROTO_JOB_FAILED:
-        progress_suspend();
-        fprintf(stderr, "tessera: job %" PRIu64 " failed%s%s%s\n", s->job_id,
-                s->end_message[0] ? " (" : "", s->end_message,
-                s->end_message[0] ? ")" : "");
+        ui_error("job %" PRIu64 " failed%s%s%s", s->job_id,
+                 s->end_message[0] ? " (" : "", s->end_message,
+                 s->end_message[0] ? ")" : "");
         return CLIENT_EX_FAILED;
     default:
-        fprintf(stderr, "tessera: job %" PRIu64 " was cancelled%s%s%s\n",
-                s->job_id, s->end_message[0] ? " (" : "", s->end_message,
-                s->end_message[0] ? ")" : "");
+        ui_error("job %" PRIu64 " was cancelled%s%s%s", s->job_id,
+                 s->end_message[0] ? " (" : "", s->end_message,
+                 s->end_message[0] ? ")" : "");
         return CLIENT_EX_CANCELLED;
     }
 }
@@ -294,7 +300,7 @@ int stream_follow(uint64_t job, uint32_t flags, output *out, const net_addr *a,
 
     if (!c)
         return -1;
-    progress_start(job);
+    ui_progress_start(job);
     stream_init(&st, job, flags, 0, out);
     if ((stream_attach(&st, c, e) == 0 || e->lost) && stream_run(&st, &c, a, e) == 0)
         rc = stream_result(&st, e);

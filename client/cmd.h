@@ -1,0 +1,38 @@
+/*
+ * cmd.h -- the commands (cmd_*.c) and the command line they get, as
+ * main.c parsed it.
+ */
+#ifndef CLIENT_CMD_H
+#define CLIENT_CMD_H
+
+#include <stdint.h>
+
+#include "client/net.h"
+
+typedef struct client_opts {
+    int json, quiet;
+    const char *output;             /* -o */
+    const char *preview;            /* --preview */
+    uint32_t spp, width, height;    /* 0: the scene's */
+    int32_t depth;                  /* -1: the scene's */
+    int32_t priority;
+    const char *label;
+    uint32_t tile;                  /* 0: server default */
+    uint8_t pixel_type;             /* PROTO_PIXEL_* */
+    uint8_t compression;            /* PROTO_COMPRESS_* */
+    int detach;
+    uint32_t state_mask;            /* list --state */
+    const char *args[2];            /* positional arguments */
+    int nargs;
+} client_opts;
+
+/* Each returns the exit status. */
+int cmd_submit(const client_opts *o, const net_addr *a);
+int cmd_jobs_status(const client_opts *o, const net_addr *a);
+int cmd_jobs_list(const client_opts *o, const net_addr *a);
+int cmd_jobs_cancel(const client_opts *o, const net_addr *a);
+int cmd_jobs_priority(const client_opts *o, const net_addr *a);
+int cmd_wait(const client_opts *o, const net_addr *a);
+int cmd_fetch(const client_opts *o, const net_addr *a);
+
+#endif

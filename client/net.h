@@ -1,0 +1,100 @@
+/*
+ * net.h -- the client's side of a connection (net.c): server addresses,
+ * connecting with the handshake, and frames in and out.
+ */
+#ifndef CLIENT_NET_H
+#define CLIENT_NET_H
+
+#include <stdint.h>
+
+#include "client/client.h"
+#include "proto/proto.h"
+
+typedef struct net_addr {
+    int is_unix;
+    char path[108];                 /* Unix socket (sun_path's size) */
+    char host[256], port[16];       /* TCP */
+    char text[400];                 /* as given, for messages */
+} net_addr;
+
+/*
+ * Parses a server address: anything containing '/' is a Unix socket path,
+ * otherwise HOST:PORT, [V6]:PORT or HOST (port PROTO_TCP_PORT). Returns 0,
+ * or -1 with e set (EX_USAGE).
+ */
+int net_addr_parse(const char *spec, net_addr *a, client_err *e);
+
+/* The default: $TESSERA_SERVER, else PROTO_UNIX_PATH when it exists, else
+ * 127.0.0.1:PROTO_TCP_PORT. Returns 0 or -1 (a bad $TESSERA_SERVER). */
+int net_addr_default(net_addr *a, client_err *e);
+
+typedef struct net_conn net_conn;
+
+/*
+ * Connects to a and does the handshake (HELLO, wait HELLO_OK). Returns the
+ * connection, or NULL with e set: EX_UNAVAILABLE (lost = 1) when the
+ * server cannot be reached or refuses for now (BUSY, SHUTDOWN),
+ * EX_PROTOCOL for garbage, 128 + signal when interrupted.
+ */
+net_conn *net_open(const net_addr *a, client_err *e);
+
+/*
+ * Like net_open, but keeps trying with a growing back-off (0.2 s ... 5 s)
+ * for up to budget_ms while the failure is one that may pass (e->lost).
+ * Prints a note before waiting.
+ */
+net_conn *net_open_retry(const net_addr *a, int64_t budget_ms, client_err *e);
+
+/* Closes the connection. NULL is a no-op. */
+void net_close(net_conn *c);
+
+/* A fresh non-zero tag for a request on c. */
+uint32_t net_tag(net_conn *c);
+
+/* The address as the user gave it, for messages. */
+const char *net_where(const net_conn *c);
+
+/*
+ * Encodes m (checked by the codec) and writes it all. Returns 0, or -1
+ * with e set: lost = 1 when the connection broke.
+ */
+int net_send(net_conn *c, const proto_msg *m, client_err *e);
+
+/* Whether c can pass open files (the Unix socket, protocol version 2). */
+int net_can_pass_files(const net_conn *c);
+
+/* Like net_send, with the descriptors fds[n] passed along (SCM_RIGHTS)
+ * with the frame's first byte: a SUBMIT with FILES (PROTOCOL.md 5.3).
+ * c->out must hold nothing else (every send flushes it). */
+int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
+                   client_err *e);
+
+/*
+ * Receives one frame, waiting up to timeout_ms (-1: forever). Returns 1
+ * with *m filled (views valid until the next net_recv on c), 0 on timeout,
+ * or -1 with e set: lost = 1 when the connection closed or broke,
+ * EX_PROTOCOL when the server sent a malformed frame or a client-only
+ * type, 128 + signal when interrupted. The frame is decoded and checked by
+ * proto_frame_decode before anything uses it.
+ */
+int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e);
+
+/*
+ * Waits for the next frame, which must carry tag (or be an ERROR with tag
+ * 0, which the server sends on its own). An ERROR fills e from the
+ * server's message and returns -1; a frame of another tag is EX_PROTOCOL.
+ * Returns 0 with *reply filled.
+ */
+int net_await(net_conn *c, uint32_t tag, proto_msg *reply, int timeout_ms,
+              client_err *e);
+
+/*
+ * Sends request m (its tag set from net_tag) and waits for the answer with
+ * that tag: a frame of type want or an ERROR. An ERROR fills e from the
+ * server's message and returns -1; any other frame is EX_PROTOCOL. Returns
+ * 0 with *reply filled (views valid until the next receive).
+ */
+int net_request(net_conn *c, proto_msg *m, uint16_t want, proto_msg *reply,
+                int timeout_ms, client_err *e);
+
+#endif
