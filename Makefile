@@ -48,10 +48,10 @@ DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/upload.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c
 PROTO_SRC  := proto/proto.c
-CLIENT_SRC := client/client.c client/cmd_fetch.c client/cmd_jobs.c \
-              client/cmd_submit.c client/cmd_wait.c client/main.c \
-              client/net.c client/output.c client/scene.c client/stream.c \
-              client/ui.c
+CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
+              client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \
+              client/main.c client/net.c client/output.c client/scene.c \
+              client/stream.c client/ui.c
 TOOLS_SRC  := tools/mkmesh.c
 
 UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool

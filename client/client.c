@@ -29,6 +29,7 @@ void client_err_set(client_err *e, int status, const char *fmt, ...)
 
     e->status = status;
     e->lost = 0;
+    e->code = 0;
     va_start(ap, fmt);
     vsnprintf(e->msg, sizeof e->msg, fmt, ap);
     va_end(ap);
@@ -81,7 +82,10 @@ int client_status_of_code(uint16_t code)
         return EX_PROTOCOL;
     case PROTO_E_TIMEOUT:
         return EX_TEMPFAIL;
-    default:                        /* VERSION, BUSY, INTERNAL, SHUTDOWN, new codes */
+    case PROTO_E_BUSY:              /* once --wait-busy is over */
+    case PROTO_E_LIMIT:             /* the user's own jobs or work: at once */
+        return EX_UNAVAILABLE;
+    default:                        /* VERSION, INTERNAL, SHUTDOWN, new codes */
         return EX_UNAVAILABLE;
     }
 }
@@ -95,12 +99,18 @@ void client_err_server(client_err *e, const proto_error *er)
     if (er->code == PROTO_E_BAD_SCENE || er->code == PROTO_E_NO_SUCH_JOB)
         /* these already say where and what, in the user's terms */
         client_err_set(e, status, "%.*s", len, text);
+    else if (er->code == PROTO_E_BUSY)
+        /* for now: the waiting, or giving up, is said after it */
+        client_err_set(e, status, "the server is busy: %.*s", len, text);
     else
         /* codes users rarely meet get named, so they can be looked up */
         client_err_set(e, status, "server: %.*s (%s)", len, text,
                        proto_error_name(er->code));
-    /* the daemon stopping or dropping us is a broken link, not a refusal */
-    if (er->fatal && (er->code == PROTO_E_SHUTDOWN || er->code == PROTO_E_TIMEOUT))
+    e->code = er->code;
+    /* the daemon stopping, dropping us or turning us away for now is a
+     * broken link, not a refusal */
+    if (er->fatal && (er->code == PROTO_E_SHUTDOWN || er->code == PROTO_E_TIMEOUT ||
+                      er->code == PROTO_E_BUSY))
         e->lost = 1;
 }
 

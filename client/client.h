@@ -45,6 +45,11 @@
  * it gives up with EX_TEMPFAIL: long enough for a daemon restart. */
 #define CLIENT_RECONNECT_MS     30000
 
+/* How long a server that answers BUSY (its connections, its queue in all)
+ * is asked again before the client gives up with EX_UNAVAILABLE
+ * (--wait-busy): a burst of other users' work passes in this time. */
+#define CLIENT_WAIT_BUSY_MS     60000
+
 /* Replies to ordinary requests; the scene check after SUBMIT_END may parse
  * a 1 GiB mesh, so it gets longer. */
 #define CLIENT_REPLY_MS         60000
@@ -55,10 +60,11 @@
 typedef struct client_err {
     int status;         /* exit status: EX_*, CLIENT_EX_* */
     int lost;           /* 1: the connection broke; reconnecting may help */
+    uint16_t code;      /* the server's ERROR code (PROTO_E_*), or 0 */
     char msg[1536];     /* for a person, without the "tessera: " prefix */
 } client_err;
 
-/* Fills e (status, printf message; lost = 0). */
+/* Fills e (status, printf message; lost = 0, code = 0). */
 void client_err_set(client_err *e, int status, const char *fmt, ...)
     __attribute__((format(printf, 3, 4)));
 
@@ -69,11 +75,13 @@ void client_err_append(client_err *e, const char *fmt, ...)
     __attribute__((format(printf, 2, 3)));
 
 /* The exit status for an ERROR code from the server (NO_SUCH_JOB -> 66,
- * BAD_SCENE -> 65, BUSY -> 69, ...). */
+ * BAD_SCENE -> 65, BUSY and LIMIT -> 69, ...). */
 int client_status_of_code(uint16_t code);
 
-/* Fills e from a server ERROR: "the server refused: " messages keep the
- * server's own text, which already says where (file:line:col: path). */
+/* Fills e from a server ERROR (e->code is its code): messages keep the
+ * server's own text, which already says where (file:line:col: path). A
+ * fatal BUSY, SHUTDOWN or TIMEOUT sets e->lost: the server closes, and a
+ * new connection may do better. */
 void client_err_server(client_err *e, const proto_error *er);
 
 /* Milliseconds on the monotonic clock. */

@@ -22,6 +22,7 @@ typedef struct client_opts {
     uint8_t compression;            /* PROTO_COMPRESS_* */
     int detach;
     uint32_t state_mask;            /* list --state */
+    int64_t wait_busy_ms;           /* --wait-busy, --no-wait-busy */
     const char *args[2];            /* positional arguments */
     int nargs;
 } client_opts;

@@ -5,7 +5,8 @@
  * Each opens a connection, sends one request, prints the answer (a block
  * or a table for people, JSON lines with --json) and closes. They do not
  * retry a broken connection: a CANCEL that may or may not have arrived is
- * for the user to look at, not to repeat blindly.
+ * for the user to look at, not to repeat blindly. A BUSY answer says the
+ * request was not carried out, so that one is asked again (--wait-busy).
  */
 #include <inttypes.h>
 #include <stdio.h>
@@ -150,22 +151,28 @@ static void print_row(const proto_job_info *j)
     printf("  %s\n", t);
 }
 
-/* Connects, sends m, waits for want. On failure prints and returns the
- * status; on success returns 0 with c open and r filled. */
+/* Connects, sends m, waits for want; a BUSY answer has it all done again
+ * after a pause (--wait-busy: the request was not carried out). On
+ * failure prints and returns the status; on success returns 0 with c open
+ * and r filled. */
 static int ask(const net_addr *a, net_conn **c, proto_msg *m, uint16_t want,
                proto_msg *r, uint64_t job)
 {
+    net_busy busy;
     client_err e;
 
-    *c = net_open(a, &e);
-    if (!*c)
-        return ui_fail(&e, job);
-    if (net_request(*c, m, want, r, CLIENT_REPLY_MS, &e) < 0) {
+    memset(&busy, 0, sizeof busy);
+    for (;;) {
+        *c = net_open(a, &e);
+        if (!*c)
+            return ui_fail(&e, job);
+        if (net_request(*c, m, want, r, CLIENT_REPLY_MS, &e) == 0)
+            return 0;
         net_close(*c);
         *c = NULL;
-        return ui_fail(&e, job);
+        if (e.code != PROTO_E_BUSY || net_busy_wait(&busy, a, &e) < 0)
+            return ui_fail(&e, job);
     }
-    return 0;
 }
 
 static uint64_t job_arg(const client_opts *o)

@@ -9,7 +9,9 @@
  * connection can pass them): the server answers ACCEPTED/EXISTING for a
  * job it already holds, or READY when the upload never completed. SUBMIT asks
  * for TILES|PROGRESS, so the stream starts right after ACCEPTED on the
- * SUBMIT's tag; stream.c follows it (and resumes it with ATTACH). The
+ * SUBMIT's tag; stream.c follows it (and resumes it with ATTACH). A
+ * SUBMIT refused with BUSY (the queue full in all) is sent again with a
+ * back-off for --wait-busy; LIMIT (the user's own jobs) ends at once. The
  * scene's files belong to scene.c, the EXR to output.c.
  */
 #include <inttypes.h>
@@ -188,8 +190,10 @@ int cmd_submit(const client_opts *o, const net_addr *a)
     client_err e;
     uint64_t token, job = 0;
     int64_t lost_since = -1;
+    net_busy busy;
     int rc;
 
+    memset(&busy, 0, sizeof busy);
     memset(&scene, 0, sizeof scene);
     memset(&sb, 0, sizeof sb);
     if (scene_load(&scene, o->args[0], &e) < 0)
@@ -211,6 +215,18 @@ int cmd_submit(const client_opts *o, const net_addr *a)
     if (!(c = net_open(a, &e)))
         goto fail;
     while (submit_once(c, &sb, &e) < 0) {
+        if (e.code == PROTO_E_BUSY) {
+            /* the queue or the intake is full for now: the same SUBMIT
+             * later, on a new connection when this one was refused */
+            if (net_busy_wait(&busy, a, &e) < 0)
+                goto fail;
+            if (e.lost) {
+                net_close(c);
+                if (!(c = net_open(a, &e)))
+                    goto fail;
+            }
+            continue;
+        }
         if (!e.lost)
             goto fail;
         int64_t now = client_now_ms();

@@ -64,7 +64,10 @@ static const command commands[NCMDS] = {
 
 enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
               O_WIDTH, O_HEIGHT, O_DEPTH, O_PRIORITY, O_LABEL, O_TILE, O_FLOAT,
-              O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW };
+              O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW, O_WAIT_BUSY,
+              O_NO_WAIT_BUSY };
+
+#define MAX_WAIT_S  86400       /* bound of the time options: a day */
 
 #define ALL_CMDS    ((1u << NCMDS) - 1)
 #define ONLY(c)     (1u << (c))
@@ -72,7 +75,8 @@ enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
 typedef struct option_def {
     const char *name;
     char short_name;
-    const char *arg;                    /* NULL: takes no argument */
+    const char *arg;                    /* NULL: takes no argument; "[=X]":
+                                         * an optional one, after '=' */
     long lo, hi;                        /* bounds of an integer argument */
     unsigned cmds;                      /* ONLY(C_...) bits */
     enum opt_id id;
@@ -85,6 +89,10 @@ static const option_def options[] = {
     {"json", 0, NULL, 0, 0, ALL_CMDS, O_JSON,
      "print one JSON object per line on stdout, for scripts"},
     {"quiet", 'q', NULL, 0, 0, ALL_CMDS, O_QUIET, "print nothing but errors"},
+    {"wait-busy", 0, "[=SECONDS]", 0, MAX_WAIT_S, ALL_CMDS, O_WAIT_BUSY,
+     "ask a busy server again for up to SECONDS (default: on, 60)"},
+    {"no-wait-busy", 0, NULL, 0, 0, ALL_CMDS, O_NO_WAIT_BUSY,
+     "a busy server is an error at once (--wait-busy=0)"},
     {"help", 'h', NULL, 0, 0, ALL_CMDS, O_HELP, "show help and exit"},
     {"version", 0, NULL, 0, 0, ALL_CMDS, O_VERSION, "show the version and exit"},
     {"output", 'o', "FILE", 0, 0, ONLY(C_SUBMIT) | ONLY(C_FETCH), O_OUTPUT,
@@ -127,7 +135,9 @@ static const char exit_table[] =
     "       file:line:col and the JSON path) or the request (e.g. cancelling\n"
     "       a finished job)\n"
     "   66  cannot read the scene or a mesh file; no such job\n"
-    "   69  unavailable: cannot connect, or the server refused or is busy\n"
+    "   69  unavailable: cannot connect; the server refused, or stayed busy\n"
+    "       past --wait-busy; a limit on your own jobs or work (LIMIT, not\n"
+    "       retried: e.g. max_jobs_per_owner jobs queued or running already)\n"
     "   73  cannot create or write the output file\n"
     "   75  temporary failure: the connection broke and did not come back\n"
     "       within 30 s (the job itself is kept by the server)\n"
@@ -135,17 +145,27 @@ static const char exit_table[] =
     "   77  permission denied: the job belongs to another user\n"
     "  130  interrupted (Ctrl-C); a submitted job keeps rendering\n";
 
+/* Whether d's argument is optional ("--wait-busy" or "--wait-busy=N"). */
+static int optional_arg(const option_def *d)
+{
+    return d->arg && d->arg[0] == '[';
+}
+
 static void print_option(FILE *f, const option_def *d)
 {
-    char left[40];
+    char left[48];
+    const char *sep = d->arg && !optional_arg(d) ? " " : "";
 
     if (d->short_name)
         snprintf(left, sizeof left, "-%c, --%s%s%s", d->short_name, d->name,
-                 d->arg ? " " : "", d->arg ? d->arg : "");
+                 sep, d->arg ? d->arg : "");
     else
-        snprintf(left, sizeof left, "    --%s%s%s", d->name, d->arg ? " " : "",
+        snprintf(left, sizeof left, "    --%s%s%s", d->name, sep,
                  d->arg ? d->arg : "");
-    fprintf(f, "  %-22s %s\n", left, d->help);
+    if (strlen(left) > 22)      /* the help on a line of its own */
+        fprintf(f, "  %s\n  %-22s %s\n", left, "", d->help);
+    else
+        fprintf(f, "  %-22s %s\n", left, d->help);
 }
 
 static void usage(FILE *f)
@@ -255,7 +275,7 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     char flag[40];
 
     snprintf(flag, sizeof flag, "--%s", d->name);
-    if (d->lo != 0 || d->hi != 0) {
+    if ((d->lo != 0 || d->hi != 0) && arg) {
         if (parse_long(arg, d->lo, d->hi, &v) < 0) {
             char range[64];
             snprintf(range, sizeof range, "%ld..%ld, got '%.20s'", d->lo, d->hi, arg);
@@ -279,6 +299,8 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_FLOAT:   o->pixel_type = PROTO_PIXEL_FLOAT; break;
     case O_HALF:    o->pixel_type = PROTO_PIXEL_HALF; break;
     case O_DETACH:  o->detach = 1; break;
+    case O_WAIT_BUSY: o->wait_busy_ms = arg ? v * 1000 : CLIENT_WAIT_BUSY_MS; break;
+    case O_NO_WAIT_BUSY: o->wait_busy_ms = 0; break;
     case O_LABEL: {
         const char *why = proto_label_problem(arg);
         if (why)
@@ -323,6 +345,7 @@ static int run(int argc, char **argv, seen *opts)
 
     memset(&o, 0, sizeof o);
     o.depth = -1;
+    o.wait_busy_ms = CLIENT_WAIT_BUSY_MS;
     o.pixel_type = PROTO_PIXEL_HALF;
     o.compression = PROTO_DEFAULT_COMPRESSION;
 
@@ -366,7 +389,7 @@ static int run(int argc, char **argv, seen *opts)
             if (s[2])
                 arg = s + 2;
         }
-        if (d->arg && !arg) {
+        if (d->arg && !arg && !optional_arg(d)) {
             if (i + 1 >= argc)
                 return usage_error("--%s needs a value (%s)", d->name, d->arg);
             arg = argv[++i];
@@ -453,6 +476,7 @@ static int run(int argc, char **argv, seen *opts)
         ui_error("%s", e.msg);
         return EX_USAGE;
     }
+    addr.busy_ms = o.wait_busy_ms;
     client_signals_install();
     return commands[cmd].run(&o, &addr);
 }

@@ -22,7 +22,6 @@
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
-#include <time.h>
 #include <unistd.h>
 
 #include "client/net.h"
@@ -57,6 +56,8 @@ int net_addr_parse(const char *spec, net_addr *a, client_err *e)
 
     memset(a, 0, sizeof *a);
     snprintf(a->text, sizeof a->text, "%s", spec);
+    a->named = 1;
+    a->busy_ms = CLIENT_WAIT_BUSY_MS;
     if (!*spec) {
         client_err_set(e, EX_USAGE, "empty server address");
         return -1;
@@ -126,9 +127,34 @@ int net_addr_default(net_addr *a, client_err *e)
         return 0;
     }
     if (stat(PROTO_UNIX_PATH, &st) == 0 && S_ISSOCK(st.st_mode))
-        return net_addr_parse(PROTO_UNIX_PATH, a, e);
-    snprintf(spec, sizeof spec, "127.0.0.1:%d", PROTO_TCP_PORT);
-    return net_addr_parse(spec, a, e);
+        snprintf(spec, sizeof spec, "%s", PROTO_UNIX_PATH);
+    else
+        snprintf(spec, sizeof spec, "127.0.0.1:%d", PROTO_TCP_PORT);
+    if (net_addr_parse(spec, a, e) < 0)
+        return -1;
+    a->named = 0;
+    return 0;
+}
+
+int net_busy_wait(net_busy *w, const net_addr *a, client_err *e)
+{
+    if (!w->started) {
+        w->started = 1;
+        backoff_start(&w->b, a->busy_ms);
+        if (a->busy_ms > 0)
+            ui_warn("%s; waiting up to %lld s for it (--wait-busy)", e->msg,
+                    (long long)((a->busy_ms + 999) / 1000));
+    }
+    int64_t pause = backoff_next(&w->b);
+    if (pause <= 0) {
+        if (a->busy_ms > 0)
+            client_err_append(e, " (still busy after %lld s)",
+                              (long long)((a->busy_ms + 999) / 1000));
+        e->status = EX_UNAVAILABLE;
+        return -1;
+    }
+    ui_debug("still busy; asking again in %.1f s", (double)pause / 1000.0);
+    return backoff_sleep(pause, e);
 }
 
 /* --- waiting ------------------------------------------------------------- */
@@ -292,7 +318,8 @@ static void conn_free(net_conn *c)
     free(c);
 }
 
-net_conn *net_open(const net_addr *a, client_err *e)
+/* One connection and handshake, without waiting for a busy server. */
+static net_conn *open_once(const net_addr *a, client_err *e)
 {
     net_conn *c = calloc(1, sizeof *c);
     proto_msg m, r;
@@ -325,8 +352,6 @@ net_conn *net_open(const net_addr *a, client_err *e)
         /* a refusal during the handshake (BUSY, SHUTDOWN) is "try later" */
         if (e->status == EX_TEMPFAIL || e->lost)
             e->status = EX_UNAVAILABLE;
-        if (r.type == PROTO_ERROR && r.u.error.code == PROTO_E_BUSY)
-            e->lost = 1;
         goto fail;
     }
     if (r.u.hello_ok.version < PROTO_VERSION_MIN ||
@@ -346,34 +371,39 @@ fail:
     return NULL;
 }
 
+net_conn *net_open(const net_addr *a, client_err *e)
+{
+    net_busy w;
+
+    memset(&w, 0, sizeof w);
+    for (;;) {
+        net_conn *c = open_once(a, e);
+        if (c || e->code != PROTO_E_BUSY)
+            return c;
+        if (net_busy_wait(&w, a, e) < 0)
+            return NULL;
+    }
+}
+
 net_conn *net_open_retry(const net_addr *a, int64_t budget_ms, client_err *e)
 {
-    int64_t end = client_now_ms() + budget_ms;
-    int64_t pause = 200;
-    net_conn *c;
+    backoff b;
 
+    backoff_start(&b, budget_ms);
     for (;;) {
-        c = net_open(a, e);
+        net_conn *c = open_once(a, e);
         if (c || !e->lost)
             return c;
-        int64_t now = client_now_ms();
-        if (now >= end) {
+        int64_t pause = backoff_next(&b);
+        if (pause <= 0) {
             client_err_append(e, " (gave up after %lld s)",
                               (long long)(budget_ms / 1000));
             e->status = EX_TEMPFAIL;
             return NULL;
         }
-        if (pause > end - now)
-            pause = end - now;
         ui_warn("%s; retrying in %.1f s", e->msg, (double)pause / 1000.0);
-        struct timespec ts = {.tv_sec = pause / 1000,
-                              .tv_nsec = (pause % 1000) * 1000000};
-        while (nanosleep(&ts, &ts) < 0 && errno == EINTR)
-            if (client_interrupted()) {
-                client_err_interrupted(e);
-                return NULL;
-            }
-        pause = pause * 2 > 5000 ? 5000 : pause * 2;
+        if (backoff_sleep(pause, e) < 0)
+            return NULL;
     }
 }
 

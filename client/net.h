@@ -7,41 +7,65 @@
 
 #include <stdint.h>
 
+#include "client/backoff.h"
 #include "client/client.h"
 #include "proto/proto.h"
 
+/* A server: where it is, and how patient the client is with it. */
 typedef struct net_addr {
     int is_unix;
     char path[108];                 /* Unix socket (sun_path's size) */
     char host[256], port[16];       /* TCP */
     char text[400];                 /* as given, for messages */
+    int named;                      /* by --server or $TESSERA_SERVER */
+    int64_t busy_ms;                /* --wait-busy: ask a BUSY server again
+                                     * for this long; 0: never */
 } net_addr;
 
 /*
  * Parses a server address: anything containing '/' is a Unix socket path,
- * otherwise HOST:PORT, [V6]:PORT or HOST (port PROTO_TCP_PORT). Returns 0,
- * or -1 with e set (EX_USAGE).
+ * otherwise HOST:PORT, [V6]:PORT or HOST (port PROTO_TCP_PORT). The
+ * patience is the default (CLIENT_WAIT_BUSY_MS ...); named is 1. Returns
+ * 0, or -1 with e set (EX_USAGE).
  */
 int net_addr_parse(const char *spec, net_addr *a, client_err *e);
 
 /* The default: $TESSERA_SERVER, else PROTO_UNIX_PATH when it exists, else
- * 127.0.0.1:PROTO_TCP_PORT. Returns 0 or -1 (a bad $TESSERA_SERVER). */
+ * 127.0.0.1:PROTO_TCP_PORT (these two with named = 0). Returns 0 or -1 (a
+ * bad $TESSERA_SERVER). */
 int net_addr_default(net_addr *a, client_err *e);
+
+/*
+ * Waiting out a busy server: e holds a BUSY refusal (e->code). The first
+ * call of a wait says once, unless --quiet, that the server is busy and
+ * for how long the client waits; each call sleeps the next back-off pause
+ * (backoff.h) and returns 0: send the same request again (on a new
+ * connection when e->lost). Once a->busy_ms is spent (at once with 0) it
+ * returns -1 with e kept as the refusal (EX_UNAVAILABLE), or with e set
+ * when a signal ends the pause. A zeroed net_busy starts a wait.
+ */
+typedef struct net_busy {
+    int started;
+    backoff b;
+} net_busy;
+int net_busy_wait(net_busy *w, const net_addr *a, client_err *e);
 
 typedef struct net_conn net_conn;
 
 /*
- * Connects to a and does the handshake (HELLO, wait HELLO_OK). Returns the
- * connection, or NULL with e set: EX_UNAVAILABLE (lost = 1) when the
- * server cannot be reached or refuses for now (BUSY, SHUTDOWN),
+ * Connects to a and does the handshake (HELLO, wait HELLO_OK). A server
+ * that refuses the connection with BUSY is asked again (net_busy_wait).
+ * Returns the connection, or NULL with e set: EX_UNAVAILABLE (lost = 1)
+ * when the server cannot be reached or refuses for now (BUSY, SHUTDOWN),
  * EX_PROTOCOL for garbage, 128 + signal when interrupted.
  */
 net_conn *net_open(const net_addr *a, client_err *e);
 
 /*
- * Like net_open, but keeps trying with a growing back-off (0.2 s ... 5 s)
- * for up to budget_ms while the failure is one that may pass (e->lost).
- * Prints a note before waiting.
+ * Gets a broken connection back: connects and does the handshake, and
+ * keeps trying with a growing back-off (0.2 s ... 5 s) for up to
+ * budget_ms while the failure is one that may pass (e->lost: unreachable,
+ * BUSY, SHUTDOWN). Prints a note before each pause.
  */
 net_conn *net_open_retry(const net_addr *a, int64_t budget_ms, client_err *e);
 

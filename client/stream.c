@@ -193,7 +193,10 @@ int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e)
 {
     int64_t last_rx = client_now_ms();
     int64_t lost_since = -1;        /* first loss with no frame since */
+    net_busy busy;                  /* waiting for the stream to open */
     proto_msg m;
+
+    memset(&busy, 0, sizeof busy);
 
     while (!s->ended) {
         int r = net_recv(*c, &m, RECV_SLICE_MS, e);
@@ -215,8 +218,19 @@ int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e)
         if (r > 0) {
             last_rx = now;
             lost_since = -1;
-            if (on_frame(s, &m, e) == 0)
+            if (on_frame(s, &m, e) == 0) {
+                busy.started = 0;
                 continue;
+            }
+            if (e->code == PROTO_E_BUSY && !e->lost) {
+                /* the stream could not be opened for now (streams per
+                 * connection): ATTACH again after a pause */
+                if (net_busy_wait(&busy, a, e) < 0)
+                    return -1;
+                if (stream_attach(s, *c, e) < 0 && !e->lost)
+                    return -1;
+                continue;
+            }
             if (!e->lost)
                 return -1;
         }

@@ -330,6 +330,73 @@ check "one job, not two" sh -c "[ \$('$TESSERA' list | grep -c resubmitted) -eq 
 check "the resubmitted image equals the one-shot" \
     "$EXRCHECK" same "$T_TMP/rs.exr" "$T_TMP/small-ref.exr"
 
+# --- a busy server is waited for; a limit on one's own jobs is not ---------
+# max_connections 2, held by a helper that did HELLO on both: the client is
+# refused with BUSY and waits (--wait-busy, on by default); once it says so,
+# the helper goes and the same command goes through.
+stop_daemon
+D_SPOOL=$T_TMP/spool-busy
+start_daemon --max-connections 2 --max-jobs-per-owner 1 || exit 1
+cat >"$T_TMP/holder.py" <<'PY'
+import sys, threading
+sys.dont_write_bytecode = True
+sys.path.insert(0, 'tests/it')
+import pyclient as pc
+conns = []
+for i in range(int(sys.argv[2])):
+    c = pc.Conn(sys.argv[1])
+    c.hello()
+    conns.append(c)
+print('holding', len(conns), flush=True)
+threading.Event().wait()
+PY
+# hold_conns N: the helper holds N connections (its pid in $H_PID)
+hold_conns() {
+    : >"$T_TMP/holder.out"
+    python3 "$T_TMP/holder.py" "$D_ADDR" "$1" >"$T_TMP/holder.out" 2>&1 &
+    H_PID=$!
+    wait_grep "^holding $1\$" "$T_TMP/holder.out"
+}
+free_conns() {
+    kill "$H_PID" 2>/dev/null
+    wait "$H_PID" 2>/dev/null
+}
+check "the helper holds both connections" hold_conns 2
+"$TESSERA" submit scenes/tiny.json -o "$T_TMP/busy.exr" 2>"$T_TMP/busy.err" &
+cpid=$!
+check "refused with BUSY, the client says it waits" \
+    wait_grep 'server is busy: too many connections.*waiting up to 60 s' "$T_TMP/busy.err"
+free_conns
+wait $cpid
+brc=$?
+check "once a connection is free the submit goes through (exit $brc)" [ "$brc" -eq 0 ]
+check "... and writes the image" "$EXRCHECK" same "$T_TMP/busy.exr" "$T_TMP/od-ref.exr"
+check "... saying it waited once" [ "$(grep -c 'waiting up to' "$T_TMP/busy.err")" -eq 1 ]
+check "the helper holds both connections again" hold_conns 2
+check_fails "--wait-busy=0: exit 69 at once" 69 'server is busy: too many connections' \
+    "$TESSERA" --wait-busy=0 list
+check "... without waiting" sh -c "! grep -q 'waiting' '$T_TMP/err'"
+check_fails "--no-wait-busy: the same" 69 'server is busy: too many connections' \
+    "$TESSERA" status 1 --no-wait-busy
+check "... without waiting" sh -c "! grep -q 'waiting' '$T_TMP/err'"
+free_conns
+
+# max_jobs_per_owner 1, one job held queued: the next submit is refused with
+# LIMIT, at once and for good, whatever --wait-busy says
+check "the queue is held" hold_queue
+lim=$("$TESSERA" submit --detach scenes/tiny.json 2>/dev/null)
+check "one job queued ($lim)" sh -c "'$TESSERA' --json status '$lim' | grep -q '\"state\":\"queued\"'"
+check_fails "the owner's second job: LIMIT, exit 69" 69 \
+    'already has 1 jobs queued or running, the limit \(LIMIT\)' \
+    "$TESSERA" --wait-busy=60 submit scenes/tiny.json -o "$T_TMP/lim.exr"
+check "... not retried" sh -c "! grep -Eq 'waiting|asking again' '$T_TMP/err'"
+check "... and no file" sh -c "! ls '$T_TMP'/lim.exr* 2>/dev/null"
+check "cancel the held job" "$TESSERA" -q cancel "$lim"
+check "the queue is released" release_queue
+stop_daemon
+D_SPOOL=$T_TMP/spool
+start_daemon || exit 1
+
 # --- a server that lies ----------------------------------------------------------
 # answers HELLO properly, then sends IMAGE_INFO and a TILE outside the grid
 cat >"$T_TMP/liar.py" <<'EOF'
