@@ -153,6 +153,34 @@ int client_err_interrupted(client_err *e)
     return -1;
 }
 
+void client_shell_word(char *buf, size_t n, const char *s)
+{
+    static const char safe[] = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
+                               "0123456789_@%+=:,./-";
+    size_t k = 0;
+
+    if (*s && strspn(s, safe) == strlen(s)) {
+        snprintf(buf, n, "%s", s);
+        return;
+    }
+    if (n < 3) {
+        if (n)
+            buf[0] = '\0';
+        return;
+    }
+    buf[k++] = '\'';
+    for (; *s; s++) {
+        /* a quote inside: end the quoting, an escaped quote, go on */
+        size_t pl = *s == '\'' ? 4 : 1;
+        if (k + pl + 2 > n)         /* room for the closing quote and NUL */
+            break;
+        memcpy(buf + k, *s == '\'' ? "'\\''" : s, pl);
+        k += pl;
+    }
+    buf[k++] = '\'';
+    buf[k] = '\0';
+}
+
 int client_parse_job(const char *s, uint64_t *id)
 {
     uint64_t v = 0;

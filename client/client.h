@@ -13,8 +13,10 @@
  *                 reconnect-and-ATTACH when the connection breaks
  *   output.c      the EXR being received: temporary file, writer, rename
  *   scene.c       the scene file and the mesh files it names (the upload)
- *   net.c         addresses, one connection, frames in and out (the codec
- *                 in proto/ does all encoding and decoding)
+ *   net.c         addresses, one connection, frames in and out, keep-alive
+ *                 PING, waiting for a busy server (the codec in proto/ does
+ *                 all encoding and decoding)
+ *   backoff.c     pauses that grow, with jitter, within a time budget
  *   ui.c          what the user sees: modes (-q, --json, -v), messages on
  *                 stderr, the progress bar, JSON lines on stdout
  *   client.c      errors and exit statuses, clock, signals (this header)
@@ -42,8 +44,14 @@
 #define CLIENT_EX_INTERRUPTED   130     /* SIGINT (128 + 2) */
 
 /* How long the client keeps trying to get a broken connection back before
- * it gives up with EX_TEMPFAIL: long enough for a daemon restart. */
+ * it gives up with EX_TEMPFAIL (--reconnect): long enough for a daemon
+ * restart. */
 #define CLIENT_RECONNECT_MS     30000
+
+/* How long the server may stay silent while the client waits for it before
+ * the connection counts as lost (--server-timeout): the client sends PING
+ * at half of it, so only a stopped or unreachable server stays silent. */
+#define CLIENT_SERVER_TIMEOUT_MS    20000
 
 /* How long a server that answers BUSY (its connections, its queue in all)
  * is asked again before the client gives up with EX_UNAVAILABLE
@@ -100,6 +108,10 @@ int client_err_interrupted(client_err *e);
 /* Length of the valid UTF-8 sequence at s (n > 0 bytes left), or 0 when
  * it is not valid (overlong, surrogate, above U+10FFFF, truncated). */
 size_t client_utf8_seq(const unsigned char *s, size_t n);
+
+/* s as one word for a POSIX shell, into buf (n bytes, truncating): as it
+ * is when made of safe characters only, else in single quotes. */
+void client_shell_word(char *buf, size_t n, const char *s);
 
 /* Parses a job id: a decimal u64 > 0. Returns 0 or -1. */
 int client_parse_job(const char *s, uint64_t *id);

@@ -5,12 +5,13 @@
 #ifndef CLIENT_CMD_H
 #define CLIENT_CMD_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #include "client/net.h"
 
 typedef struct client_opts {
-    int json, quiet;
+    int json, quiet, verbose;
     const char *output;             /* -o */
     const char *preview;            /* --preview */
     uint32_t spp, width, height;    /* 0: the scene's */
@@ -23,9 +24,21 @@ typedef struct client_opts {
     int detach;
     uint32_t state_mask;            /* list --state */
     int64_t wait_busy_ms;           /* --wait-busy, --no-wait-busy */
+    int64_t reconnect_ms;           /* --reconnect */
+    int server_timeout_ms;          /* --server-timeout */
     const char *args[2];            /* positional arguments */
     int nargs;
 } client_opts;
+
+/*
+ * The command line that picks job up again later, for a message: `tessera
+ * [--server ADDR] fetch JOB -o OUT [--preview PNG]` (command "fetch", with
+ * o's output, or OUT.exr without one) or `tessera [--server ADDR] wait
+ * JOB`; --server when a was named (--server, $TESSERA_SERVER), each word
+ * quoted for the shell where needed. Into buf (n bytes; cmd_fetch.c).
+ */
+void cmd_later(char *buf, size_t n, const char *command, uint64_t job,
+               const client_opts *o, const net_addr *a);
 
 /* Each returns the exit status. */
 int cmd_submit(const client_opts *o, const net_addr *a);

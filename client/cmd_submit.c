@@ -92,6 +92,7 @@ static int submit_once(net_conn *c, submission *sb, client_err *e)
     int files = sc->natt > 0 && net_can_pass_files(c) && scene_passable(sc);
     sb->msg.tag = net_tag(c);
     sb->msg.u.submit.flags &= ~PROTO_SUBMIT_FILES;
+    net_keepalive(c, 0);            /* no PING until READY and the upload */
     if (files) {
         int fds[PROTO_MAX_ATTACHMENTS];
         for (uint32_t i = 0; i < sc->natt; i++)
@@ -103,7 +104,10 @@ static int submit_once(net_conn *c, submission *sb, client_err *e)
     }
     if (rc < 0)
         return e->lost ? why_closed(c, sb->msg.tag, e) : -1;
-    if (net_await(c, sb->msg.tag, &r, CLIENT_REPLY_MS, e) < 0)
+    rc = net_await(c, sb->msg.tag, &r, CLIENT_REPLY_MS, e);
+    if (rc < 0 || r.type != PROTO_READY)
+        net_keepalive(c, 1);        /* answered: the connection is OPEN */
+    if (rc < 0)
         return -1;
     if (r.type == PROTO_READY) {
         uint64_t total = files ? sc->json_len : scene_upload_size(sc);
@@ -115,6 +119,9 @@ static int submit_once(net_conn *c, submission *sb, client_err *e)
         }
         if (upload(c, sb, total, e) < 0)
             return -1;
+        /* SUBMIT_END is out: the scene check may take long, and the
+         * server answers PING meanwhile */
+        net_keepalive(c, 1);
         if (net_await(c, sb->msg.tag, &r, CLIENT_ACCEPT_MS, e) < 0)
             return -1;
     }
@@ -232,13 +239,13 @@ int cmd_submit(const client_opts *o, const net_addr *a)
         int64_t now = client_now_ms();
         if (lost_since < 0)
             lost_since = now;
-        if (now - lost_since >= CLIENT_RECONNECT_MS) {
+        if (now - lost_since >= a->reconnect_ms) {
             e.status = EX_TEMPFAIL;
             goto fail;
         }
         ui_warn("%s; reconnecting to submit again", e.msg);
         net_close(c);
-        if (!(c = net_open_retry(a, CLIENT_RECONNECT_MS - (now - lost_since), &e)))
+        if (!(c = net_open_retry(a, a->reconnect_ms - (now - lost_since), &e)))
             goto fail;
     }
     job = sb.accepted.job_id;
@@ -270,11 +277,12 @@ fail:
     scene_free(&scene);
     free(sb.chunk);
     rc = ui_fail(&e, job);
-    if (job)
-        ui_error("job %" PRIu64 " %s on the server; `tessera fetch %" PRIu64
-                 " -o %s` gets the image later", job,
-                rc >= 128 ? "keeps rendering" : "is still", job,
-                o->output ? o->output : "OUT.exr");
+    if (job) {
+        char later[8192];
+        cmd_later(later, sizeof later, "fetch", job, o, a);
+        ui_error("job %" PRIu64 " %s on the server; `%s` gets the image later",
+                 job, rc >= 128 ? "keeps rendering" : "is still", later);
+    }
     else if (rc >= 128 && sb.sent_end)
         ui_error("the job may have been created before the interruption: see "
                  "`tessera list`");

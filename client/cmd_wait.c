@@ -3,10 +3,12 @@
  * status says how it ended (0 done, 1 failed, 2 cancelled).
  *
  * ATTACH with PROGRESS only (no tiles): the stream is IMAGE_INFO, PROGRESS
- * at least every 30 s (which also tells a live daemon from a dead link)
- * and END. stream.c reconnects when the connection breaks, for example
- * across a daemon restart.
+ * at least every 30 s and END; net.c pings a quiet server, so a stopped
+ * daemon is noticed within --server-timeout. stream.c reconnects when the
+ * connection breaks, for example across a daemon restart; when it does
+ * not come back, the message says how to wait again later.
  */
+#include <inttypes.h>
 #include <string.h>
 
 #include "client/cmd.h"
@@ -20,5 +22,14 @@ int cmd_wait(const client_opts *o, const net_addr *a)
 
     client_parse_job(o->args[0], &job);     /* main checked it */
     int rc = stream_follow(job, PROTO_STREAM_PROGRESS, NULL, a, &e);
-    return rc < 0 ? ui_fail(&e, job) : rc;
+    if (rc >= 0)
+        return rc;
+    rc = ui_fail(&e, job);
+    if (rc == EX_TEMPFAIL) {
+        char later[8192];
+        cmd_later(later, sizeof later, "wait", job, o, a);
+        ui_error("job %" PRIu64 " is kept on the server; `%s` waits for it "
+                 "again", job, later);
+    }
+    return rc;
 }

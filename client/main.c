@@ -39,10 +39,11 @@ static const command commands[NCMDS] = {
         "objects, read relative to the scene's folder), then receives the\n"
         "image tile by tile into OUT.exr (written as OUT.exr.tmp.PID, renamed\n"
         "when complete; a device or FIFO such as /dev/null is written into,\n"
-        "never replaced, and - is standard output). A broken connection is\n"
-        "retried for 30 s and the stream resumed without losing or repeating\n"
-        "a tile. On Ctrl-C the job keeps rendering on the server: `tessera\n"
-        "fetch JOB` gets it.\n"},
+        "never replaced, and - is standard output). A broken connection, or\n"
+        "a server silent for --server-timeout, is retried for --reconnect\n"
+        "(30 s) and the stream resumed without losing or repeating a tile.\n"
+        "On Ctrl-C the job keeps rendering on the server: `tessera fetch JOB`\n"
+        "gets it.\n"},
     [C_STATUS] = {"status", 1, cmd_jobs_status, "JOB", "show one job", ""},
     [C_LIST] = {"list", 0, cmd_jobs_list, "[--state S]", "list the jobs",
         "Columns: id, state, priority, progress, size, spp, label (or scene),\n"
@@ -65,7 +66,7 @@ static const command commands[NCMDS] = {
 enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
               O_WIDTH, O_HEIGHT, O_DEPTH, O_PRIORITY, O_LABEL, O_TILE, O_FLOAT,
               O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW, O_WAIT_BUSY,
-              O_NO_WAIT_BUSY };
+              O_NO_WAIT_BUSY, O_SERVER_TIMEOUT, O_RECONNECT, O_VERBOSE };
 
 #define MAX_WAIT_S  86400       /* bound of the time options: a day */
 
@@ -89,10 +90,14 @@ static const option_def options[] = {
     {"json", 0, NULL, 0, 0, ALL_CMDS, O_JSON,
      "print one JSON object per line on stdout, for scripts"},
     {"quiet", 'q', NULL, 0, 0, ALL_CMDS, O_QUIET, "print nothing but errors"},
+    {"verbose", 'v', NULL, 0, 0, ALL_CMDS, O_VERBOSE,
+     "also tell what the connection does: pings, retries"},
     {"wait-busy", 0, "[=SECONDS]", 0, MAX_WAIT_S, ALL_CMDS, O_WAIT_BUSY,
-     "ask a busy server again for up to SECONDS (default: on, 60)"},
+     "ask a busy server again for SECONDS (on; default 60)"},
     {"no-wait-busy", 0, NULL, 0, 0, ALL_CMDS, O_NO_WAIT_BUSY,
      "a busy server is an error at once (--wait-busy=0)"},
+    {"server-timeout", 0, "SECONDS", 0, MAX_WAIT_S, ALL_CMDS, O_SERVER_TIMEOUT,
+     "a server silent for SECONDS is gone (20; 0: never)"},
     {"help", 'h', NULL, 0, 0, ALL_CMDS, O_HELP, "show help and exit"},
     {"version", 0, NULL, 0, 0, ALL_CMDS, O_VERSION, "show the version and exit"},
     {"output", 'o', "FILE", 0, 0, ONLY(C_SUBMIT) | ONLY(C_FETCH), O_OUTPUT,
@@ -122,6 +127,9 @@ static const option_def options[] = {
      "print the job id once accepted and exit; no image"},
     {"state", 0, "S", 0, 0, ONLY(C_LIST), O_STATE,
      "only jobs in these states (see `tessera list --help`)"},
+    {"reconnect", 0, "SECONDS", 0, MAX_WAIT_S,
+     ONLY(C_SUBMIT) | ONLY(C_WAIT) | ONLY(C_FETCH), O_RECONNECT,
+     "get a lost connection back within SECONDS (30)"},
 };
 #define NOPTIONS (sizeof options / sizeof options[0])
 
@@ -139,8 +147,10 @@ static const char exit_table[] =
     "       past --wait-busy; a limit on your own jobs or work (LIMIT, not\n"
     "       retried: e.g. max_jobs_per_owner jobs queued or running already)\n"
     "   73  cannot create or write the output file\n"
-    "   75  temporary failure: the connection broke and did not come back\n"
-    "       within 30 s (the job itself is kept by the server)\n"
+    "   75  temporary failure: the connection broke, or the server stopped\n"
+    "       answering (--server-timeout), and it did not come back within\n"
+    "       --reconnect (30 s); the job is kept by the server, and the\n"
+    "       message says the command that gets it later\n"
     "   76  protocol error: the server sent something invalid\n"
     "   77  permission denied: the job belongs to another user\n"
     "  130  interrupted (Ctrl-C); a submitted job keeps rendering\n";
@@ -201,8 +211,9 @@ static void command_help(FILE *f, enum cmd c)
             fprintf(f, "\nOptions:\n");
         print_option(f, &options[i]);
     }
-    fprintf(f, "\nGlobal options: --server ADDR, --json, -q/--quiet; see "
-            "`tessera --help`.\n\n%s", exit_table);
+    fprintf(f, "\nGlobal options: --server ADDR, --json, -q/--quiet, -v/--verbose,"
+            "\n--wait-busy[=SECONDS], --no-wait-busy, --server-timeout SECONDS; see"
+            "\n`tessera --help`.\n\n%s", exit_table);
 }
 
 static int usage_error(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
@@ -301,6 +312,9 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_DETACH:  o->detach = 1; break;
     case O_WAIT_BUSY: o->wait_busy_ms = arg ? v * 1000 : CLIENT_WAIT_BUSY_MS; break;
     case O_NO_WAIT_BUSY: o->wait_busy_ms = 0; break;
+    case O_SERVER_TIMEOUT: o->server_timeout_ms = (int)v * 1000; break;
+    case O_RECONNECT: o->reconnect_ms = v * 1000; break;
+    case O_VERBOSE: o->verbose = 1; break;
     case O_LABEL: {
         const char *why = proto_label_problem(arg);
         if (why)
@@ -346,6 +360,8 @@ static int run(int argc, char **argv, seen *opts)
     memset(&o, 0, sizeof o);
     o.depth = -1;
     o.wait_busy_ms = CLIENT_WAIT_BUSY_MS;
+    o.reconnect_ms = CLIENT_RECONNECT_MS;
+    o.server_timeout_ms = CLIENT_SERVER_TIMEOUT_MS;
     o.pixel_type = PROTO_PIXEL_HALF;
     o.compression = PROTO_DEFAULT_COMPRESSION;
 
@@ -463,7 +479,8 @@ static int run(int argc, char **argv, seen *opts)
                                "'%s'", o.args[1]);
         o.priority = (int32_t)v;
     }
-    ui_init((o.quiet ? UI_QUIET : 0) | (o.json ? UI_JSON : 0));
+    ui_init((o.quiet ? UI_QUIET : 0) | (o.json ? UI_JSON : 0) |
+            (o.verbose ? UI_VERBOSE : 0));
     if (cmd == C_SUBMIT && o.detach && o.output)
         ui_note("--detach: %s is not written now; `tessera fetch JOB -o %s` "
                 "writes it", o.output, o.output);
@@ -477,6 +494,8 @@ static int run(int argc, char **argv, seen *opts)
         return EX_USAGE;
     }
     addr.busy_ms = o.wait_busy_ms;
+    addr.reconnect_ms = o.reconnect_ms;
+    addr.timeout_ms = o.server_timeout_ms;
     client_signals_install();
     return commands[cmd].run(&o, &addr);
 }

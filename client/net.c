@@ -9,6 +9,16 @@
  * hold the payload, and the payload is fully validated before anyone
  * looks at it. A server that sends garbage gets EX_PROTOCOL, never a
  * crash. This file knows nothing of jobs, scenes or images.
+ *
+ * Keep-alive: a server may be quiet for long (a stream's PROGRESS comes
+ * every 30 s while a job waits), but a stopped one must not leave the
+ * client waiting for ever. So while the client waits for a frame, it sends
+ * PING once the server has been silent for half of --server-timeout (when
+ * the protocol state allows one: not in a handshake, not while a SUBMIT
+ * waits for READY, not during an upload), and when nothing at all has
+ * arrived for the whole of it the connection is lost (e->lost), which the
+ * callers treat as a broken link: reconnect, or give up with EX_TEMPFAIL.
+ * The PONG is taken here; callers never see one.
  */
 #include <errno.h>
 #include <fcntl.h>
@@ -38,6 +48,11 @@ struct net_conn {
     int fd;
     int is_unix;
     uint16_t version;           /* chosen by the server in HELLO_OK */
+    int timeout_ms;             /* --server-timeout; 0: wait for ever */
+    int64_t last_rx_ms;         /* when a byte last arrived (or connected) */
+    int may_ping;               /* the protocol state allows a PING now */
+    uint32_t ping_tag;          /* of the PING awaiting its PONG, or 0 */
+    int64_t ping_sent_ms;
     uint8_t *rbuf;
     size_t roff, rlen, rcap;    /* undecoded bytes are [roff, rlen) */
     size_t last;                /* size of the frame handed out last */
@@ -58,6 +73,8 @@ int net_addr_parse(const char *spec, net_addr *a, client_err *e)
     snprintf(a->text, sizeof a->text, "%s", spec);
     a->named = 1;
     a->busy_ms = CLIENT_WAIT_BUSY_MS;
+    a->reconnect_ms = CLIENT_RECONNECT_MS;
+    a->timeout_ms = CLIENT_SERVER_TIMEOUT_MS;
     if (!*spec) {
         client_err_set(e, EX_USAGE, "empty server address");
         return -1;
@@ -159,8 +176,9 @@ int net_busy_wait(net_busy *w, const net_addr *a, client_err *e)
 
 /* --- waiting ------------------------------------------------------------- */
 
-/* Waits for events on fd until deadline (monotonic ms, -1: none). Returns
- * 1 when ready, 0 on timeout, -1 when interrupted by a signal (e set). */
+/* Waits for events on fd until deadline (monotonic ms, -1: none); looks
+ * at least once, also when the deadline has passed. Returns 1 when ready,
+ * 0 on timeout, -1 when interrupted by a signal (e set). */
 static int wait_fd(int fd, short events, int64_t deadline, client_err *e)
 {
     for (;;) {
@@ -170,13 +188,13 @@ static int wait_fd(int fd, short events, int64_t deadline, client_err *e)
             return client_err_interrupted(e);
         if (deadline >= 0) {
             int64_t left = deadline - client_now_ms();
-            if (left <= 0)
-                return 0;
-            ms = left > 1000000 ? 1000000 : (int)left;
+            ms = left <= 0 ? 0 : left > 1000000 ? 1000000 : (int)left;
         }
         int r = poll(&p, 1, ms);
         if (r > 0)
             return 1;
+        if (r == 0 && ms == 0)
+            return 0;
         if (r == 0)
             continue;               /* re-checks the deadline */
         if (errno != EINTR) {
@@ -341,6 +359,8 @@ static net_conn *open_once(const net_addr *a, client_err *e)
     c->fd = a->is_unix ? connect_unix(a, e) : connect_tcp(a, e);
     if (c->fd < 0)
         goto fail;
+    c->timeout_ms = a->timeout_ms;
+    c->last_rx_ms = client_now_ms();
 
     memset(&m, 0, sizeof m);
     m.type = PROTO_HELLO;
@@ -365,6 +385,9 @@ static net_conn *open_once(const net_addr *a, client_err *e)
     c->version = r.u.hello_ok.version;
     snprintf(c->software, sizeof c->software, "%.*s",
              (int)r.u.hello_ok.software.len, r.u.hello_ok.software.ptr);
+    c->may_ping = 1;
+    ui_debug("%s: connected to %s, protocol version %u", c->where, c->software,
+             (unsigned)c->version);
     return c;
 fail:
     conn_free(c);
@@ -426,11 +449,11 @@ const char *net_where(const net_conn *c)
 
 /* --- frames -------------------------------------------------------------- */
 
-/* Waits until c's socket takes more bytes. 0, or -1 with e set (lost = 1
- * when the server stopped reading for SEND_STALL_MS). */
-static int wait_writable(net_conn *c, client_err *e)
+/* Waits until c's socket takes more bytes, up to stall_ms. 0, or -1 with
+ * e set (lost = 1 when the server stopped reading). */
+static int wait_writable(net_conn *c, int stall_ms, client_err *e)
 {
-    int r = wait_fd(c->fd, POLLOUT, deadline_of(SEND_STALL_MS), e);
+    int r = wait_fd(c->fd, POLLOUT, deadline_of(stall_ms), e);
     if (r == 0)
         set_lost(e, c, "the server stopped reading");
     return r > 0 ? 0 : -1;
@@ -463,10 +486,11 @@ static ssize_t send_some(net_conn *c, const int *fds, uint32_t n)
     return sendmsg(c->fd, &mh, MSG_NOSIGNAL | MSG_DONTWAIT);
 }
 
-/* Encodes m and writes all of c->out, fds[n] with its first byte. 0, or
- * -1 with e set (lost = 1: the link broke). */
+/* Encodes m and writes all of c->out, fds[n] with its first byte, waiting
+ * at most stall_ms at a time for the socket to take more. 0, or -1 with e
+ * set (lost = 1: the link broke). */
 static int send_frame(net_conn *c, const proto_msg *m, const int *fds,
-                      uint32_t nfds, client_err *e)
+                      uint32_t nfds, int stall_ms, client_err *e)
 {
     proto_err perr;
 
@@ -485,7 +509,7 @@ static int send_frame(net_conn *c, const proto_msg *m, const int *fds,
             continue;
         }
         if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
-            if (wait_writable(c, e) < 0)
+            if (wait_writable(c, stall_ms, e) < 0)
                 return -1;
             continue;
         }
@@ -510,12 +534,53 @@ int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
         client_err_set(e, EX_SOFTWARE, "cannot pass %u files on %s", n, c->where);
         return -1;
     }
-    return send_frame(c, m, fds, n, e);
+    return send_frame(c, m, fds, n, SEND_STALL_MS, e);
 }
 
 int net_send(net_conn *c, const proto_msg *m, client_err *e)
 {
-    return send_frame(c, m, NULL, 0, e);
+    return send_frame(c, m, NULL, 0, SEND_STALL_MS, e);
+}
+
+void net_keepalive(net_conn *c, int on)
+{
+    c->may_ping = on;
+}
+
+/* The earlier of two deadlines (monotonic ms; -1: none). */
+static int64_t earliest(int64_t a, int64_t b)
+{
+    if (a < 0)
+        return b;
+    if (b < 0)
+        return a;
+    return a < b ? a : b;
+}
+
+/* PING on a connection that has been quiet for half the server timeout.
+ * Its write waits no longer than the server has before it counts as
+ * gone. A broken link is left for the receive to find (with whatever the
+ * server said before it closed); the PING then counts as unanswered. */
+static int send_ping(net_conn *c, int64_t now, client_err *e)
+{
+    client_err serr;
+    proto_msg m;
+    int64_t left = c->last_rx_ms + c->timeout_ms - now;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_PING;
+    m.tag = net_tag(c);
+    m.u.ping.nonce = (uint64_t)now;
+    if (send_frame(c, &m, NULL, 0, left > 0 ? (int)left : 0, &serr) < 0 &&
+        !serr.lost) {
+        *e = serr;
+        return -1;
+    }
+    c->ping_tag = m.tag;
+    c->ping_sent_ms = now;
+    ui_debug("%s: nothing heard for %.1f s; sent PING", c->where,
+             (double)(now - c->last_rx_ms) / 1000.0);
+    return 0;
 }
 
 int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
@@ -524,11 +589,11 @@ int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
 
     c->roff += c->last;
     c->last = 0;
-    if (c->roff == c->rlen)
-        c->roff = c->rlen = 0;
     for (;;) {
         size_t used = 0;
         proto_err perr;
+        if (c->roff == c->rlen)
+            c->roff = c->rlen = 0;
         int r = proto_frame_decode(c->rbuf + c->roff, c->rlen - c->roff, m,
                                    &used, &perr);
         if (r > 0) {
@@ -537,6 +602,13 @@ int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
                                "sent %s, a client message", c->where,
                                proto_type_name(m->type));
                 return -1;
+            }
+            if (m->type == PROTO_PONG && c->ping_tag && m->tag == c->ping_tag) {
+                ui_debug("%s: PONG after %.3f s", c->where,
+                         (double)(client_now_ms() - c->ping_sent_ms) / 1000.0);
+                c->ping_tag = 0;
+                c->roff += used;
+                continue;
             }
             c->last = used;
             return 1;
@@ -563,12 +635,38 @@ int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
             c->rbuf = nb;
             c->rcap = used;
         }
-        r = wait_fd(c->fd, POLLIN, deadline, e);
-        if (r <= 0)
-            return r;
+        /* wake up for the caller's deadline, the PING, the server timeout */
+        int64_t until = deadline;
+        if (c->timeout_ms > 0) {
+            if (c->may_ping && !c->ping_tag)
+                until = earliest(until, c->last_rx_ms + c->timeout_ms / 2);
+            until = earliest(until, c->last_rx_ms + c->timeout_ms);
+        }
+        r = wait_fd(c->fd, POLLIN, until, e);
+        if (r < 0)
+            return -1;
+        if (r == 0) {
+            int64_t now = client_now_ms();
+            if (c->timeout_ms > 0 && now >= c->last_rx_ms + c->timeout_ms) {
+                client_err_set(e, EX_TEMPFAIL, "%s: the server has not answered "
+                               "for %d s", c->where, (c->timeout_ms + 999) / 1000);
+                e->lost = 1;
+                return -1;
+            }
+            if (c->timeout_ms > 0 && c->may_ping && !c->ping_tag &&
+                now >= c->last_rx_ms + c->timeout_ms / 2) {
+                if (send_ping(c, now, e) < 0)
+                    return -1;
+                continue;
+            }
+            if (deadline >= 0 && now >= deadline)
+                return 0;
+            continue;
+        }
         ssize_t n = recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
         if (n > 0) {
             c->rlen += (size_t)n;
+            c->last_rx_ms = client_now_ms();
         } else if (n == 0) {
             set_lost(e, c, c->rlen > c->roff ? "connection closed in the "
                      "middle of a frame" : "connection closed by the server");

@@ -20,6 +20,10 @@ typedef struct net_addr {
     int named;                      /* by --server or $TESSERA_SERVER */
     int64_t busy_ms;                /* --wait-busy: ask a BUSY server again
                                      * for this long; 0: never */
+    int64_t reconnect_ms;           /* --reconnect: get a broken connection
+                                     * back within this */
+    int timeout_ms;                 /* --server-timeout: this much silence
+                                     * means the server is gone; 0: never */
 } net_addr;
 
 /*
@@ -94,12 +98,24 @@ int net_send_files(net_conn *c, const proto_msg *m, const int *fds, uint32_t n,
                    client_err *e);
 
 /*
+ * Whether c may send PING to a quiet server while it waits (on after the
+ * handshake). Off from a SUBMIT until its READY (or other answer) has
+ * come and, after READY, until SUBMIT_END has been sent: the protocol
+ * allows no other frame then (PROTOCOL.md 5.1). The server timeout holds
+ * either way.
+ */
+void net_keepalive(net_conn *c, int on);
+
+/*
  * Receives one frame, waiting up to timeout_ms (-1: forever). Returns 1
  * with *m filled (views valid until the next net_recv on c), 0 on timeout,
- * or -1 with e set: lost = 1 when the connection closed or broke,
- * EX_PROTOCOL when the server sent a malformed frame or a client-only
- * type, 128 + signal when interrupted. The frame is decoded and checked by
- * proto_frame_decode before anything uses it.
+ * or -1 with e set: lost = 1 when the connection closed or broke, or when
+ * nothing at all arrived for the server timeout (a->timeout_ms; a PING
+ * goes out at half of it, see net_keepalive), EX_PROTOCOL when the server
+ * sent a malformed frame or a client-only type, 128 + signal when
+ * interrupted. The frame is decoded and checked by proto_frame_decode
+ * before anything uses it. The PONG of the keep-alive PING is consumed
+ * here.
  */
 int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e);
 

@@ -7,9 +7,10 @@
  * once per connection (and identical after a reconnect, so the file being
  * written keeps a valid header), each TILE through proto_tile_check before
  * it reaches the writer. When the connection breaks (or the daemon says
- * SHUTDOWN) the stream reconnects with a back-off and ATTACHes again with
- * the bitmap of the tiles already written, keeping the EXR writer open, so
- * the file ends up with every tile exactly once.
+ * SHUTDOWN, or stops answering: net.c's keep-alive) the stream reconnects
+ * with a back-off for --reconnect and ATTACHes again with the bitmap of
+ * the tiles already written, keeping the EXR writer open, so the file
+ * ends up with every tile exactly once.
  *
  * It owns neither the connection nor the output; the commands do.
  */
@@ -24,10 +25,6 @@
 #include "render/exrio.h"
 
 #define RECV_SLICE_MS   250     /* wake up this often for the ETA display */
-
-/* A stream with PROGRESS hears from the daemon at least every 30 s
- * (PROTO_PROGRESS_MAX_S); this much silence means the link is dead. */
-#define STREAM_SILENCE_MS   90000
 
 void stream_init(stream_ctx *s, uint64_t job, uint32_t flags, uint32_t tag,
                  output *out)
@@ -191,7 +188,6 @@ static int on_frame(stream_ctx *s, const proto_msg *m, client_err *e)
 
 int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e)
 {
-    int64_t last_rx = client_now_ms();
     int64_t lost_since = -1;        /* first loss with no frame since */
     net_busy busy;                  /* waiting for the stream to open */
     proto_msg m;
@@ -202,21 +198,14 @@ int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e)
         int r = net_recv(*c, &m, RECV_SLICE_MS, e);
         int64_t now = client_now_ms();
         if (r == 0) {
+            /* a quiet server is net.c's: it pings, and gives up on one
+             * that does not answer (a lost connection, below) */
             ui_progress_tick();
-            if ((s->flags & PROTO_STREAM_PROGRESS) &&
-                now - last_rx > STREAM_SILENCE_MS) {
-                client_err_set(e, EX_TEMPFAIL, "%s: no word from the server "
-                               "for %d s", net_where(*c),
-                               STREAM_SILENCE_MS / 1000);
-                e->lost = 1;
-                goto reconnect;
-            }
             continue;
         }
         if (r < 0 && !e->lost)
             return -1;
         if (r > 0) {
-            last_rx = now;
             lost_since = -1;
             if (on_frame(s, &m, e) == 0) {
                 busy.started = 0;
@@ -234,12 +223,13 @@ int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e)
             if (!e->lost)
                 return -1;
         }
-reconnect:
         if (lost_since < 0)
             lost_since = now;
-        int64_t budget = CLIENT_RECONNECT_MS - (now - lost_since);
+        int64_t budget = a->reconnect_ms - (now - lost_since);
         if (budget <= 0) {
-            client_err_append(e, " (gave up after %d s)", CLIENT_RECONNECT_MS / 1000);
+            if (a->reconnect_ms > 0)
+                client_err_append(e, " (gave up after %lld s)",
+                                  (long long)(a->reconnect_ms / 1000));
             e->status = EX_TEMPFAIL;
             return -1;
         }
@@ -250,7 +240,6 @@ reconnect:
             return -1;
         if (stream_attach(s, *c, e) < 0 && !e->lost)
             return -1;
-        last_rx = client_now_ms();
         /* a failed send shows up as a closed connection on the next receive */
     }
     return 0;

@@ -195,7 +195,7 @@ check "the job is held queued when SIGINT comes" sh -c \
 kill -INT $cpid
 wait $cpid
 check "SIGINT exits 130" test $? -eq 130
-check "SIGINT names the job and fetch" grep -Eq 'job [0-9]+ keeps rendering.*tessera fetch' "$T_TMP/int.err"
+check "SIGINT names the job and fetch" grep -Eq 'job [0-9]+ keeps rendering.*tessera( --server [^ ]+)? fetch' "$T_TMP/int.err"
 check "SIGINT leaves no file" sh -c "! ls '$T_TMP'/int.exr* 2>/dev/null"
 check "the job is still there, unfinished" sh -c \
     "'$TESSERA' --json status '$intjob' | grep -q '\"state\":\"queued\"'"
@@ -388,7 +388,7 @@ lim=$("$TESSERA" submit --detach scenes/tiny.json 2>/dev/null)
 check "one job queued ($lim)" sh -c "'$TESSERA' --json status '$lim' | grep -q '\"state\":\"queued\"'"
 check_fails "the owner's second job: LIMIT, exit 69" 69 \
     'already has 1 jobs queued or running, the limit \(LIMIT\)' \
-    "$TESSERA" --wait-busy=60 submit scenes/tiny.json -o "$T_TMP/lim.exr"
+    "$TESSERA" -v --wait-busy=60 submit scenes/tiny.json -o "$T_TMP/lim.exr"
 check "... not retried" sh -c "! grep -Eq 'waiting|asking again' '$T_TMP/err'"
 check "... and no file" sh -c "! ls '$T_TMP'/lim.exr* 2>/dev/null"
 check "cancel the held job" "$TESSERA" -q cancel "$lim"
@@ -396,6 +396,59 @@ check "the queue is released" release_queue
 stop_daemon
 D_SPOOL=$T_TMP/spool
 start_daemon || exit 1
+
+# --- a quiet server is pinged; a stopped one is noticed -------------------------
+# wait_count PATTERN FILE N: until FILE has N lines matching PATTERN
+# (grep -E), 20 s at most
+wait_count() {
+    _i=0
+    while [ $_i -lt 800 ]; do
+        [ "$(grep -Ec -- "$1" "$2" 2>/dev/null)" -ge "$3" ] && return 0
+        sleep 0.025
+        _i=$((_i + 1))
+    done
+    return 1
+}
+# Held queued, the job's stream is quiet (a PROGRESS every 30 s): with
+# --server-timeout 2 the client pings after 1 s of silence, and the PONGs
+# keep the connection; -v says so on stderr.
+check "the queue is held" hold_queue
+"$TESSERA" -v --server-timeout 2 submit scenes/tiny.json -o "$T_TMP/ka.exr" \
+    2>"$T_TMP/ka.err" &
+cpid=$!
+check "a quiet server is pinged, twice" wait_count 'sent PING' "$T_TMP/ka.err" 2
+check "... and answers" wait_count 'PONG after' "$T_TMP/ka.err" 2
+check "the queue is released" release_queue
+wait $cpid
+krc=$?
+check "the answered pings kept the stream (exit $krc)" [ "$krc" -eq 0 ]
+check "... never taking the server for gone" sh -c "! grep -q 'not answered' '$T_TMP/ka.err'"
+check "... and the image is whole" "$EXRCHECK" same "$T_TMP/ka.exr" "$T_TMP/od-ref.exr"
+
+# A stopped daemon (SIGSTOP) answers nothing: after --server-timeout the
+# client says so, tries to reconnect for --reconnect, and exits 75 naming
+# the command that fetches the job later, which works once the daemon runs
+# again. Held queued, so the job is unfinished when the daemon stops.
+check "the queue is held" hold_queue
+"$TESSERA" --server-timeout 2 --reconnect 2 submit scenes/tiny.json \
+    -o "$T_TMP/st.exr" 2>"$T_TMP/st.err" &
+cpid=$!
+check "the job is accepted" wait_grep 'job [0-9]+ accepted' "$T_TMP/st.err"
+kill -STOP "$D_PID"
+wait $cpid
+src=$?
+kill -CONT "$D_PID"
+check "a stopped server: exit 75 (exit $src)" [ "$src" -eq 75 ]
+check "... saying it does not answer, reconnecting" \
+    grep -q 'the server has not answered for 2 s; reconnecting' "$T_TMP/st.err"
+check "... and giving up after --reconnect" grep -q 'gave up after 2 s' "$T_TMP/st.err"
+check "... leaving no file" sh -c "! ls '$T_TMP'/st.exr* 2>/dev/null"
+later=$(sed -n 's/.*`\(tessera [^`]*\)` gets the image later.*/\1/p' "$T_TMP/st.err")
+check "... naming the fetch command with the server ($later)" sh -c \
+    "echo '$later' | grep -Eq '^tessera --server $D_ADDR fetch [0-9]+ -o $T_TMP/st\\.exr\$'"
+check "the queue is released" release_queue
+check "the printed command fetches the image" sh -c "${later:+\"\$0\"}${later#tessera}" "$TESSERA"
+check "... whole" "$EXRCHECK" same "$T_TMP/st.exr" "$T_TMP/od-ref.exr"
 
 # --- a server that lies ----------------------------------------------------------
 # answers HELLO properly, then sends IMAGE_INFO and a TILE outside the grid
