@@ -5,7 +5,9 @@
 # wait, cancel, priority and fetch behave (also after a daemon restart and
 # across a restart in the middle of a stream); --json lines parse; bad
 # scenes, missing files, unreachable or lying servers give the documented
-# exit codes and say where; Ctrl-C leaves the job rendering and no file.
+# exit codes and say where; Ctrl-C leaves the job rendering and no file; a
+# busy server is waited for, a limit on one's own jobs is not; a quiet
+# server is pinged and a stopped one gives exit 75 and the fetch command.
 . tests/lib.sh
 TESSERA="$B/tessera"
 
@@ -187,8 +189,7 @@ check "the queue is held" hold_queue
 "$TESSERA" submit scenes/fig1.json --spp 32 --width 320 --height 180 \
     -o "$T_TMP/int.exr" 2>"$T_TMP/int.err" &
 cpid=$!
-i=0
-while [ $i -lt 400 ] && ! grep -q accepted "$T_TMP/int.err"; do sleep 0.025; i=$((i + 1)); done
+check "the job to interrupt is accepted" wait_grep accepted "$T_TMP/int.err"
 intjob=$(sed -n 's/.*job \([0-9][0-9]*\).*/\1/p' "$T_TMP/int.err" | head -n 1)
 check "the job is held queued when SIGINT comes" sh -c \
     "'$TESSERA' --json status '$intjob' | grep -q '\"state\":\"queued\"'"
@@ -235,19 +236,53 @@ check "fetch after a daemon restart" "$TESSERA" -q fetch "$id" -o "$T_TMP/f2.exr
 check "same pixels after the restart" "$EXRCHECK" same "$T_TMP/f2.exr" "$T_TMP/f.exr"
 
 # a restart in the middle of a stream: the client reconnects (the socket path
-# stays the same) and resumes with the tiles it has; the file is complete
-"$TESSERA" --server "$D_SOCK" --json submit scenes/fig1.json --spp 32 \
-    --width 320 --height 180 -o "$T_TMP/re.exr" >"$T_TMP/re.out" 2>"$T_TMP/re.err" &
+# stays the same) and resumes with the tiles it has; the file is complete.
+# The queue is held and stepped, never released, until the client has
+# written tiles: the job is surely part way, and the client mid-stream,
+# when the daemon stops (a restarted daemon's queue runs again).
+RE_OPTS="--spp 32 --width 320 --height 180 --tile 32"   # 60 tiles
+# re_tiles: the tiles_received of the client's last progress event
+re_tiles() {
+    sed -n 's/.*"tiles_received":\([0-9]*\).*/\1/p' "$T_TMP/re.out" | tail -n 1
+}
+check "the queue is held" hold_queue
+# shellcheck disable=SC2086
+"$TESSERA" --server "$D_SOCK" --json submit scenes/fig1.json $RE_OPTS \
+    -o "$T_TMP/re.exr" >"$T_TMP/re.out" 2>"$T_TMP/re.err" &
 cpid=$!
-i=0
-while [ $i -lt 100 ] && ! grep -q '"tiles_received":[1-9]' "$T_TMP/re.out"; do
-    sleep 0.05; i=$((i + 1)); done
+check "the job is accepted" wait_grep '"event":"accepted"' "$T_TMP/re.out"
+rejob=$(sed -n 's/.*"event":"accepted","job":\([0-9]*\).*/\1/p' "$T_TMP/re.out")
+steps=0
+while [ $steps -lt 100 ]; do
+    step_queue || break
+    steps=$((steps + 1))
+    k=0         # the tiles taken in the step finish and reach the client
+    while [ "$(re_tiles)" = 0 ] || [ -z "$(re_tiles)" ]; do
+        k=$((k + 1))
+        [ $k -gt 40 ] && break
+        sleep 0.025
+    done
+    [ -n "$(re_tiles)" ] && [ "$(re_tiles)" -gt 0 ] && break
+done
+pre=$(re_tiles)
+check "the client has written tiles after $steps steps of the queue (${pre:-none} of 60)" \
+    sh -c "[ -n '$pre' ] && [ '$pre' -ge 1 ] && [ '$pre' -lt 60 ]"
+check "... and is still streaming" kill -0 "$cpid"
+check "the job is unfinished when the daemon stops" sh -c "'$TESSERA' --json status '$rejob' |
+    python3 -c 'import json, sys; j = json.load(sys.stdin)
+assert j[\"state\"] in (\"queued\", \"running\") and j[\"tiles_done\"] < j[\"tiles_total\"], j'"
 stop_daemon
 start_daemon
 wait $cpid
-check "submit survives a daemon restart mid-stream" test $? -eq 0
+rerc=$?
+check "submit survives a daemon restart mid-stream (exit $rerc)" [ "$rerc" -eq 0 ]
 check "it reconnected" grep -q reconnect "$T_TMP/re.err"
-"$TESSERAD" render scenes/fig1.json -o "$T_TMP/re-ref.exr" -q --spp 32 --width 320 --height 180
+check "... and finished on the new daemon with every tile" python3 -c "
+import json
+ev = [json.loads(l) for l in open('$T_TMP/re.out')]
+assert ev[-1]['event'] == 'done' and ev[-1]['tiles_received'] == 60, ev[-1]"
+# shellcheck disable=SC2086
+"$TESSERAD" render scenes/fig1.json -o "$T_TMP/re-ref.exr" -q $RE_OPTS
 check "the resumed image equals the one-shot" "$EXRCHECK" same "$T_TMP/re.exr" "$T_TMP/re-ref.exr"
 
 # the same for a scene with a mesh passed as an open file (FILES, Unix
