@@ -1,9 +1,10 @@
 /*
  * client.c -- the client's plumbing: errors and the exit statuses they map
- * to, notes on stderr, clocks, signals, job ids and random tokens.
+ * to, clocks, signals, job ids, random tokens and UTF-8.
  *
- * It owns no connection and no file; everything here is small and shared
- * by the commands. The exit status table itself is printed by main.c's
+ * It owns no connection and no file and prints nothing (ui.c does);
+ * everything here is small and shared by the other files, and it calls
+ * none of them. The exit status table itself is printed by main.c's
  * --help and follows sysexits.h.
  */
 #include <errno.h>
@@ -20,9 +21,6 @@
 
 #include "client/client.h"
 
-int client_quiet;
-int client_json;
-
 static volatile sig_atomic_t got_signal;
 
 void client_err_set(client_err *e, int status, const char *fmt, ...)
@@ -31,6 +29,7 @@ void client_err_set(client_err *e, int status, const char *fmt, ...)
 
     e->status = status;
     e->lost = 0;
+    e->code = 0;
     va_start(ap, fmt);
     vsnprintf(e->msg, sizeof e->msg, fmt, ap);
     va_end(ap);
@@ -83,7 +82,10 @@ int client_status_of_code(uint16_t code)
         return EX_PROTOCOL;
     case PROTO_E_TIMEOUT:
         return EX_TEMPFAIL;
-    default:                        /* VERSION, BUSY, INTERNAL, SHUTDOWN, new codes */
+    case PROTO_E_BUSY:              /* once --wait-busy is over */
+    case PROTO_E_LIMIT:             /* the user's own jobs or work: at once */
+        return EX_UNAVAILABLE;
+    default:                        /* VERSION, INTERNAL, SHUTDOWN, new codes */
         return EX_UNAVAILABLE;
     }
 }
@@ -97,50 +99,19 @@ void client_err_server(client_err *e, const proto_error *er)
     if (er->code == PROTO_E_BAD_SCENE || er->code == PROTO_E_NO_SUCH_JOB)
         /* these already say where and what, in the user's terms */
         client_err_set(e, status, "%.*s", len, text);
+    else if (er->code == PROTO_E_BUSY)
+        /* for now: the waiting, or giving up, is said after it */
+        client_err_set(e, status, "the server is busy: %.*s", len, text);
     else
         /* codes users rarely meet get named, so they can be looked up */
         client_err_set(e, status, "server: %.*s (%s)", len, text,
                        proto_error_name(er->code));
-    /* the daemon stopping or dropping us is a broken link, not a refusal */
-    if (er->fatal && (er->code == PROTO_E_SHUTDOWN || er->code == PROTO_E_TIMEOUT))
+    e->code = er->code;
+    /* the daemon stopping, dropping us or turning us away for now is a
+     * broken link, not a refusal */
+    if (er->fatal && (er->code == PROTO_E_SHUTDOWN || er->code == PROTO_E_TIMEOUT ||
+                      er->code == PROTO_E_BUSY))
         e->lost = 1;
-}
-
-void client_err_print(const client_err *e)
-{
-    progress_suspend();
-    fprintf(stderr, "tessera: %s\n", e->msg);
-}
-
-/* One "tessera: ..." line on stderr, with the progress bar out of the way. */
-static void say(const char *fmt, va_list ap)
-{
-    progress_suspend();
-    fputs("tessera: ", stderr);
-    vfprintf(stderr, fmt, ap);
-    fputc('\n', stderr);
-}
-
-void client_note(const char *fmt, ...)
-{
-    va_list ap;
-
-    if (client_quiet || client_json)
-        return;
-    va_start(ap, fmt);
-    say(fmt, ap);
-    va_end(ap);
-}
-
-void client_warn(const char *fmt, ...)
-{
-    va_list ap;
-
-    if (client_quiet)
-        return;
-    va_start(ap, fmt);
-    say(fmt, ap);
-    va_end(ap);
 }
 
 int64_t client_now_ms(void)
@@ -180,6 +151,34 @@ int client_err_interrupted(client_err *e)
 
     client_err_set(e, 128 + sig, "interrupted");
     return -1;
+}
+
+void client_shell_word(char *buf, size_t n, const char *s)
+{
+    static const char safe[] = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
+                               "0123456789_@%+=:,./-";
+    size_t k = 0;
+
+    if (*s && strspn(s, safe) == strlen(s)) {
+        snprintf(buf, n, "%s", s);
+        return;
+    }
+    if (n < 3) {
+        if (n)
+            buf[0] = '\0';
+        return;
+    }
+    buf[k++] = '\'';
+    for (; *s; s++) {
+        /* a quote inside: end the quoting, an escaped quote, go on */
+        size_t pl = *s == '\'' ? 4 : 1;
+        if (k + pl + 2 > n)         /* room for the closing quote and NUL */
+            break;
+        memcpy(buf + k, *s == '\'' ? "'\\''" : s, pl);
+        k += pl;
+    }
+    buf[k++] = '\'';
+    buf[k] = '\0';
 }
 
 int client_parse_job(const char *s, uint64_t *id)
@@ -223,20 +222,6 @@ int client_random_token(uint64_t *out, client_err *e)
     } while (v == 0);
     *out = v;
     return 0;
-}
-
-int client_fail(const client_err *e, uint64_t job)
-{
-    client_err_print(e);
-    if (client_json) {
-        jsonout_begin("error");
-        if (job)
-            jsonout_u64("job", job);
-        jsonout_i64("exit", e->status);
-        jsonout_cstr("message", e->msg);
-        jsonout_end();
-    }
-    return e->status;
 }
 
 size_t client_utf8_seq(const unsigned char *s, size_t n)

@@ -9,7 +9,9 @@
  * connection can pass them): the server answers ACCEPTED/EXISTING for a
  * job it already holds, or READY when the upload never completed. SUBMIT asks
  * for TILES|PROGRESS, so the stream starts right after ACCEPTED on the
- * SUBMIT's tag; stream.c follows it (and resumes it with ATTACH). The
+ * SUBMIT's tag; stream.c follows it (and resumes it with ATTACH). A
+ * SUBMIT refused with BUSY (the queue full in all) is sent again with a
+ * back-off for --wait-busy; LIMIT (the user's own jobs) ends at once. The
  * scene's files belong to scene.c, the EXR to output.c.
  */
 #include <inttypes.h>
@@ -17,7 +19,12 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "client/client.h"
+#include "client/cmd.h"
+#include "client/net.h"
+#include "client/output.h"
+#include "client/scene.h"
+#include "client/stream.h"
+#include "client/ui.h"
 
 typedef struct submission {
     const scene_upload *scene;
@@ -85,6 +92,7 @@ static int submit_once(net_conn *c, submission *sb, client_err *e)
     int files = sc->natt > 0 && net_can_pass_files(c) && scene_passable(sc);
     sb->msg.tag = net_tag(c);
     sb->msg.u.submit.flags &= ~PROTO_SUBMIT_FILES;
+    net_keepalive(c, 0);            /* no PING until READY and the upload */
     if (files) {
         int fds[PROTO_MAX_ATTACHMENTS];
         for (uint32_t i = 0; i < sc->natt; i++)
@@ -96,7 +104,10 @@ static int submit_once(net_conn *c, submission *sb, client_err *e)
     }
     if (rc < 0)
         return e->lost ? why_closed(c, sb->msg.tag, e) : -1;
-    if (net_await(c, sb->msg.tag, &r, CLIENT_REPLY_MS, e) < 0)
+    rc = net_await(c, sb->msg.tag, &r, CLIENT_REPLY_MS, e);
+    if (rc < 0 || r.type != PROTO_READY)
+        net_keepalive(c, 1);        /* answered: the connection is OPEN */
+    if (rc < 0)
         return -1;
     if (r.type == PROTO_READY) {
         uint64_t total = files ? sc->json_len : scene_upload_size(sc);
@@ -108,6 +119,9 @@ static int submit_once(net_conn *c, submission *sb, client_err *e)
         }
         if (upload(c, sb, total, e) < 0)
             return -1;
+        /* SUBMIT_END is out: the scene check may take long, and the
+         * server answers PING meanwhile */
+        net_keepalive(c, 1);
         if (net_await(c, sb->msg.tag, &r, CLIENT_ACCEPT_MS, e) < 0)
             return -1;
     }
@@ -153,23 +167,23 @@ static void report_accepted(const submission *sb, const client_opts *o)
     const proto_accepted *a = &sb->accepted;
     int existing = (a->flags & PROTO_ACCEPTED_EXISTING) != 0;
 
-    if (client_json) {
-        jsonout_begin("accepted");
-        jsonout_u64("job", a->job_id);
-        jsonout_bool("existing", existing);
-        jsonout_u64("queue_pos", a->queue_pos);
+    if (ui_json_mode()) {
+        ui_json_begin("accepted");
+        ui_json_u64("job", a->job_id);
+        ui_json_bool("existing", existing);
+        ui_json_u64("queue_pos", a->queue_pos);
         if (sb->scene->name[0])
-            jsonout_cstr("scene", sb->scene->name);
-        jsonout_end();
+            ui_json_cstr("scene", sb->scene->name);
+        ui_json_end();
     } else if (o->detach) {
         /* the id is this command's output: printed even with --quiet */
         printf("%" PRIu64 "\n", a->job_id);
         fflush(stdout);
     } else if (a->queue_pos) {
-        client_note("job %" PRIu64 " accepted, queue position %u", a->job_id,
-                    (unsigned)a->queue_pos);
+        ui_note("job %" PRIu64 " accepted, queue position %u", a->job_id,
+                (unsigned)a->queue_pos);
     } else {
-        client_note("job %" PRIu64 " accepted", a->job_id);
+        ui_note("job %" PRIu64 " accepted", a->job_id);
     }
 }
 
@@ -183,8 +197,10 @@ int cmd_submit(const client_opts *o, const net_addr *a)
     client_err e;
     uint64_t token, job = 0;
     int64_t lost_since = -1;
+    net_busy busy;
     int rc;
 
+    memset(&busy, 0, sizeof busy);
     memset(&scene, 0, sizeof scene);
     memset(&sb, 0, sizeof sb);
     if (scene_load(&scene, o->args[0], &e) < 0)
@@ -206,18 +222,30 @@ int cmd_submit(const client_opts *o, const net_addr *a)
     if (!(c = net_open(a, &e)))
         goto fail;
     while (submit_once(c, &sb, &e) < 0) {
+        if (e.code == PROTO_E_BUSY) {
+            /* the queue or the intake is full for now: the same SUBMIT
+             * later, on a new connection when this one was refused */
+            if (net_busy_wait(&busy, a, &e) < 0)
+                goto fail;
+            if (e.lost) {
+                net_close(c);
+                if (!(c = net_open(a, &e)))
+                    goto fail;
+            }
+            continue;
+        }
         if (!e.lost)
             goto fail;
         int64_t now = client_now_ms();
         if (lost_since < 0)
             lost_since = now;
-        if (now - lost_since >= CLIENT_RECONNECT_MS) {
+        if (now - lost_since >= a->reconnect_ms) {
             e.status = EX_TEMPFAIL;
             goto fail;
         }
-        client_warn("%s; reconnecting to submit again", e.msg);
+        ui_warn("%s; reconnecting to submit again", e.msg);
         net_close(c);
-        if (!(c = net_open_retry(a, CLIENT_RECONNECT_MS - (now - lost_since), &e)))
+        if (!(c = net_open_retry(a, a->reconnect_ms - (now - lost_since), &e)))
             goto fail;
     }
     job = sb.accepted.job_id;
@@ -227,7 +255,7 @@ int cmd_submit(const client_opts *o, const net_addr *a)
         goto done;
     }
 
-    progress_start(job);
+    ui_progress_start(job);
     /* the stream's flags are the SUBMIT's stream bits only: FILES is about
      * the upload, and ATTACH (a resume after a reconnect) refuses it */
     stream_init(&st, job, sb.msg.u.submit.flags & (PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS),
@@ -248,14 +276,15 @@ fail:
     net_close(c);
     scene_free(&scene);
     free(sb.chunk);
-    rc = client_fail(&e, job);
-    if (job)
-        fprintf(stderr, "tessera: job %" PRIu64 " %s on the server; "
-                "`tessera fetch %" PRIu64 " -o %s` gets the image later\n", job,
-                rc >= 128 ? "keeps rendering" : "is still", job,
-                o->output ? o->output : "OUT.exr");
+    rc = ui_fail(&e, job);
+    if (job) {
+        char later[8192];
+        cmd_later(later, sizeof later, "fetch", job, o, a);
+        ui_error("job %" PRIu64 " %s on the server; `%s` gets the image later",
+                 job, rc >= 128 ? "keeps rendering" : "is still", later);
+    }
     else if (rc >= 128 && sb.sent_end)
-        fprintf(stderr, "tessera: the job may have been created before the "
-                "interruption: see `tessera list`\n");
+        ui_error("the job may have been created before the interruption: see "
+                 "`tessera list`");
     return rc;
 }

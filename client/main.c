@@ -16,7 +16,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "client/client.h"
+#include "client/cmd.h"
+#include "client/ui.h"
 #include "exrio/exrio.h"
 
 enum cmd { C_SUBMIT, C_STATUS, C_LIST, C_WAIT, C_CANCEL, C_PRIORITY, C_FETCH,
@@ -38,10 +39,11 @@ static const command commands[NCMDS] = {
         "objects, read relative to the scene's folder), then receives the\n"
         "image tile by tile into OUT.exr (written as OUT.exr.tmp.PID, renamed\n"
         "when complete; a device or FIFO such as /dev/null is written into,\n"
-        "never replaced, and - is standard output). A broken connection is\n"
-        "retried for 30 s and the stream resumed without losing or repeating\n"
-        "a tile. On Ctrl-C the job keeps rendering on the server: `tessera\n"
-        "fetch JOB` gets it.\n"},
+        "never replaced, and - is standard output). A broken connection, or\n"
+        "a server silent for --server-timeout, is retried for --reconnect\n"
+        "(30 s) and the stream resumed without losing or repeating a tile.\n"
+        "On Ctrl-C the job keeps rendering on the server: `tessera fetch JOB`\n"
+        "gets it.\n"},
     [C_STATUS] = {"status", 1, cmd_jobs_status, "JOB", "show one job", ""},
     [C_LIST] = {"list", 0, cmd_jobs_list, "[--state S]", "list the jobs",
         "Columns: id, state, priority, progress, size, spp, label (or scene),\n"
@@ -63,7 +65,10 @@ static const command commands[NCMDS] = {
 
 enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
               O_WIDTH, O_HEIGHT, O_DEPTH, O_PRIORITY, O_LABEL, O_TILE, O_FLOAT,
-              O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW };
+              O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW, O_WAIT_BUSY,
+              O_NO_WAIT_BUSY, O_SERVER_TIMEOUT, O_RECONNECT, O_VERBOSE };
+
+#define MAX_WAIT_S  86400       /* bound of the time options: a day */
 
 #define ALL_CMDS    ((1u << NCMDS) - 1)
 #define ONLY(c)     (1u << (c))
@@ -71,7 +76,8 @@ enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
 typedef struct option_def {
     const char *name;
     char short_name;
-    const char *arg;                    /* NULL: takes no argument */
+    const char *arg;                    /* NULL: takes no argument; "[=X]":
+                                         * an optional one, after '=' */
     long lo, hi;                        /* bounds of an integer argument */
     unsigned cmds;                      /* ONLY(C_...) bits */
     enum opt_id id;
@@ -84,6 +90,14 @@ static const option_def options[] = {
     {"json", 0, NULL, 0, 0, ALL_CMDS, O_JSON,
      "print one JSON object per line on stdout, for scripts"},
     {"quiet", 'q', NULL, 0, 0, ALL_CMDS, O_QUIET, "print nothing but errors"},
+    {"verbose", 'v', NULL, 0, 0, ALL_CMDS, O_VERBOSE,
+     "also tell what the connection does: pings, retries"},
+    {"wait-busy", 0, "[=SECONDS]", 0, MAX_WAIT_S, ALL_CMDS, O_WAIT_BUSY,
+     "ask a busy server again for SECONDS (on; default 60)"},
+    {"no-wait-busy", 0, NULL, 0, 0, ALL_CMDS, O_NO_WAIT_BUSY,
+     "a busy server is an error at once (--wait-busy=0)"},
+    {"server-timeout", 0, "SECONDS", 0, MAX_WAIT_S, ALL_CMDS, O_SERVER_TIMEOUT,
+     "a server silent for SECONDS is gone (20; 0: never)"},
     {"help", 'h', NULL, 0, 0, ALL_CMDS, O_HELP, "show help and exit"},
     {"version", 0, NULL, 0, 0, ALL_CMDS, O_VERSION, "show the version and exit"},
     {"output", 'o', "FILE", 0, 0, ONLY(C_SUBMIT) | ONLY(C_FETCH), O_OUTPUT,
@@ -113,6 +127,9 @@ static const option_def options[] = {
      "print the job id once accepted and exit; no image"},
     {"state", 0, "S", 0, 0, ONLY(C_LIST), O_STATE,
      "only jobs in these states (see `tessera list --help`)"},
+    {"reconnect", 0, "SECONDS", 0, MAX_WAIT_S,
+     ONLY(C_SUBMIT) | ONLY(C_WAIT) | ONLY(C_FETCH), O_RECONNECT,
+     "get a lost connection back within SECONDS (30)"},
 };
 #define NOPTIONS (sizeof options / sizeof options[0])
 
@@ -126,25 +143,39 @@ static const char exit_table[] =
     "       file:line:col and the JSON path) or the request (e.g. cancelling\n"
     "       a finished job)\n"
     "   66  cannot read the scene or a mesh file; no such job\n"
-    "   69  unavailable: cannot connect, or the server refused or is busy\n"
+    "   69  unavailable: cannot connect; the server refused, or stayed busy\n"
+    "       past --wait-busy; a limit on your own jobs or work (LIMIT, not\n"
+    "       retried: e.g. max_jobs_per_owner jobs queued or running already)\n"
     "   73  cannot create or write the output file\n"
-    "   75  temporary failure: the connection broke and did not come back\n"
-    "       within 30 s (the job itself is kept by the server)\n"
+    "   75  temporary failure: the connection broke, or the server stopped\n"
+    "       answering (--server-timeout), and it did not come back within\n"
+    "       --reconnect (30 s); the job is kept by the server, and the\n"
+    "       message says the command that gets it later\n"
     "   76  protocol error: the server sent something invalid\n"
     "   77  permission denied: the job belongs to another user\n"
     "  130  interrupted (Ctrl-C); a submitted job keeps rendering\n";
 
+/* Whether d's argument is optional ("--wait-busy" or "--wait-busy=N"). */
+static int optional_arg(const option_def *d)
+{
+    return d->arg && d->arg[0] == '[';
+}
+
 static void print_option(FILE *f, const option_def *d)
 {
-    char left[40];
+    char left[48];
+    const char *sep = d->arg && !optional_arg(d) ? " " : "";
 
     if (d->short_name)
         snprintf(left, sizeof left, "-%c, --%s%s%s", d->short_name, d->name,
-                 d->arg ? " " : "", d->arg ? d->arg : "");
+                 sep, d->arg ? d->arg : "");
     else
-        snprintf(left, sizeof left, "    --%s%s%s", d->name, d->arg ? " " : "",
+        snprintf(left, sizeof left, "    --%s%s%s", d->name, sep,
                  d->arg ? d->arg : "");
-    fprintf(f, "  %-22s %s\n", left, d->help);
+    if (strlen(left) > 22)      /* the help on a line of its own */
+        fprintf(f, "  %s\n  %-22s %s\n", left, "", d->help);
+    else
+        fprintf(f, "  %-22s %s\n", left, d->help);
 }
 
 static void usage(FILE *f)
@@ -180,8 +211,9 @@ static void command_help(FILE *f, enum cmd c)
             fprintf(f, "\nOptions:\n");
         print_option(f, &options[i]);
     }
-    fprintf(f, "\nGlobal options: --server ADDR, --json, -q/--quiet; see "
-            "`tessera --help`.\n\n%s", exit_table);
+    fprintf(f, "\nGlobal options: --server ADDR, --json, -q/--quiet, -v/--verbose,"
+            "\n--wait-busy[=SECONDS], --no-wait-busy, --server-timeout SECONDS; see"
+            "\n`tessera --help`.\n\n%s", exit_table);
 }
 
 static int usage_error(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
@@ -254,7 +286,7 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     char flag[40];
 
     snprintf(flag, sizeof flag, "--%s", d->name);
-    if (d->lo != 0 || d->hi != 0) {
+    if ((d->lo != 0 || d->hi != 0) && arg) {
         if (parse_long(arg, d->lo, d->hi, &v) < 0) {
             char range[64];
             snprintf(range, sizeof range, "%ld..%ld, got '%.20s'", d->lo, d->hi, arg);
@@ -278,6 +310,11 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_FLOAT:   o->pixel_type = PROTO_PIXEL_FLOAT; break;
     case O_HALF:    o->pixel_type = PROTO_PIXEL_HALF; break;
     case O_DETACH:  o->detach = 1; break;
+    case O_WAIT_BUSY: o->wait_busy_ms = arg ? v * 1000 : CLIENT_WAIT_BUSY_MS; break;
+    case O_NO_WAIT_BUSY: o->wait_busy_ms = 0; break;
+    case O_SERVER_TIMEOUT: o->server_timeout_ms = (int)v * 1000; break;
+    case O_RECONNECT: o->reconnect_ms = v * 1000; break;
+    case O_VERBOSE: o->verbose = 1; break;
     case O_LABEL: {
         const char *why = proto_label_problem(arg);
         if (why)
@@ -322,6 +359,9 @@ static int run(int argc, char **argv, seen *opts)
 
     memset(&o, 0, sizeof o);
     o.depth = -1;
+    o.wait_busy_ms = CLIENT_WAIT_BUSY_MS;
+    o.reconnect_ms = CLIENT_RECONNECT_MS;
+    o.server_timeout_ms = CLIENT_SERVER_TIMEOUT_MS;
     o.pixel_type = PROTO_PIXEL_HALF;
     o.compression = PROTO_DEFAULT_COMPRESSION;
 
@@ -365,7 +405,7 @@ static int run(int argc, char **argv, seen *opts)
             if (s[2])
                 arg = s + 2;
         }
-        if (d->arg && !arg) {
+        if (d->arg && !arg && !optional_arg(d)) {
             if (i + 1 >= argc)
                 return usage_error("--%s needs a value (%s)", d->name, d->arg);
             arg = argv[++i];
@@ -439,20 +479,23 @@ static int run(int argc, char **argv, seen *opts)
                                "'%s'", o.args[1]);
         o.priority = (int32_t)v;
     }
-    if (cmd == C_SUBMIT && o.detach && o.output && !o.quiet && !o.json)
-        fprintf(stderr, "tessera: --detach: %s is not written now; `tessera "
-                "fetch JOB -o %s` writes it\n", o.output, o.output);
+    ui_init((o.quiet ? UI_QUIET : 0) | (o.json ? UI_JSON : 0) |
+            (o.verbose ? UI_VERBOSE : 0));
+    if (cmd == C_SUBMIT && o.detach && o.output)
+        ui_note("--detach: %s is not written now; `tessera fetch JOB -o %s` "
+                "writes it", o.output, o.output);
     if ((cmd == C_SUBMIT && !o.detach && !o.output) || (cmd == C_FETCH && !o.output))
         return usage_error("%s: no output file (-o OUT.exr)%s", commands[cmd].name,
                            cmd == C_SUBMIT ? ", or --detach" : "");
 
     if (server ? net_addr_parse(server, &addr, &e) < 0
                : net_addr_default(&addr, &e) < 0) {
-        client_err_print(&e);
+        ui_error("%s", e.msg);
         return EX_USAGE;
     }
-    client_json = o.json;
-    client_quiet = o.quiet;
+    addr.busy_ms = o.wait_busy_ms;
+    addr.reconnect_ms = o.reconnect_ms;
+    addr.timeout_ms = o.server_timeout_ms;
     client_signals_install();
     return commands[cmd].run(&o, &addr);
 }

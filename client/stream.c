@@ -7,9 +7,10 @@
  * once per connection (and identical after a reconnect, so the file being
  * written keeps a valid header), each TILE through proto_tile_check before
  * it reaches the writer. When the connection breaks (or the daemon says
- * SHUTDOWN) the stream reconnects with a back-off and ATTACHes again with
- * the bitmap of the tiles already written, keeping the EXR writer open, so
- * the file ends up with every tile exactly once.
+ * SHUTDOWN, or stops answering: net.c's keep-alive) the stream reconnects
+ * with a back-off for --reconnect and ATTACHes again with the bitmap of
+ * the tiles already written, keeping the EXR writer open, so the file
+ * ends up with every tile exactly once.
  *
  * It owns neither the connection nor the output; the commands do.
  */
@@ -17,7 +18,10 @@
 #include <stdio.h>
 #include <string.h>
 
-#include "client/client.h"
+#include "client/net.h"
+#include "client/output.h"
+#include "client/stream.h"
+#include "client/ui.h"
 #include "exrio/exrio.h"
 
 #define RECV_SLICE_MS   250     /* wake up this often for the ETA display */
@@ -69,18 +73,18 @@ static int same_info(const proto_image_info *a, const proto_image_info *b)
 
 static void json_info(const proto_image_info *ii)
 {
-    jsonout_begin("info");
-    jsonout_u64("job", ii->job_id);
-    jsonout_u64("width", ii->width);
-    jsonout_u64("height", ii->height);
-    jsonout_u64("tile_w", ii->tile_w);
-    jsonout_u64("tile_h", ii->tile_h);
-    jsonout_u64("tiles_total", (uint64_t)ii->tiles_x * ii->tiles_y);
-    jsonout_u64("spp", ii->spp);
-    jsonout_u64("depth", ii->depth);
-    jsonout_cstr("pixel_type", ii->pixel_type == PROTO_PIXEL_HALF ? "half" : "float");
-    jsonout_cstr("compression", exrio_compression_name(ii->compression));
-    jsonout_end();
+    ui_json_begin("info");
+    ui_json_u64("job", ii->job_id);
+    ui_json_u64("width", ii->width);
+    ui_json_u64("height", ii->height);
+    ui_json_u64("tile_w", ii->tile_w);
+    ui_json_u64("tile_h", ii->tile_h);
+    ui_json_u64("tiles_total", (uint64_t)ii->tiles_x * ii->tiles_y);
+    ui_json_u64("spp", ii->spp);
+    ui_json_u64("depth", ii->depth);
+    ui_json_cstr("pixel_type", ii->pixel_type == PROTO_PIXEL_HALF ? "half" : "float");
+    ui_json_cstr("compression", exrio_compression_name(ii->compression));
+    ui_json_end();
 }
 
 static int on_info(stream_ctx *s, const proto_msg *m, client_err *e)
@@ -106,7 +110,7 @@ static int on_info(stream_ctx *s, const proto_msg *m, client_err *e)
         s->have_info = 1;
         if (s->out && output_begin(s->out, ii, e) < 0)
             return -1;
-        if (client_json)
+        if (ui_json_mode())
             json_info(ii);
     }
     s->info_here = 1;
@@ -126,7 +130,7 @@ static int on_tile(stream_ctx *s, const proto_msg *m, client_err *e)
     if (output_put(s->out, m->u.tile.tx, m->u.tile.ty, m->u.tile.chunk.ptr,
                    m->u.tile.chunk.len, e) < 0)
         return -1;
-    progress_tile(output_tiles_written(s->out), s->info.tiles_x * s->info.tiles_y);
+    ui_progress_tile(output_tiles_written(s->out), s->info.tiles_x * s->info.tiles_y);
     return 0;
 }
 
@@ -139,7 +143,7 @@ static int on_progress(stream_ctx *s, const proto_msg *m, client_err *e)
     if (p->job_id != s->job_id ||
         p->tiles_total != s->info.tiles_x * s->info.tiles_y)
         return bad(e, m, "job or tile count differ from IMAGE_INFO in");
-    progress_update(p, s->out ? output_tiles_written(s->out) : UINT32_MAX);
+    ui_progress_update(p, s->out ? output_tiles_written(s->out) : UINT32_MAX);
     return 0;
 }
 
@@ -184,52 +188,58 @@ static int on_frame(stream_ctx *s, const proto_msg *m, client_err *e)
 
 int stream_run(stream_ctx *s, net_conn **c, const net_addr *a, client_err *e)
 {
-    int64_t last_rx = client_now_ms();
     int64_t lost_since = -1;        /* first loss with no frame since */
+    net_busy busy;                  /* waiting for the stream to open */
     proto_msg m;
+
+    memset(&busy, 0, sizeof busy);
 
     while (!s->ended) {
         int r = net_recv(*c, &m, RECV_SLICE_MS, e);
         int64_t now = client_now_ms();
         if (r == 0) {
-            progress_tick();
-            if ((s->flags & PROTO_STREAM_PROGRESS) &&
-                now - last_rx > CLIENT_STREAM_SILENCE_MS) {
-                client_err_set(e, EX_TEMPFAIL, "%s: no word from the server "
-                               "for %d s", net_where(*c),
-                               CLIENT_STREAM_SILENCE_MS / 1000);
-                e->lost = 1;
-                goto reconnect;
-            }
+            /* a quiet server is net.c's: it pings, and gives up on one
+             * that does not answer (a lost connection, below) */
+            ui_progress_tick();
             continue;
         }
         if (r < 0 && !e->lost)
             return -1;
         if (r > 0) {
-            last_rx = now;
             lost_since = -1;
-            if (on_frame(s, &m, e) == 0)
+            if (on_frame(s, &m, e) == 0) {
+                busy.started = 0;
                 continue;
+            }
+            if (e->code == PROTO_E_BUSY && !e->lost) {
+                /* the stream could not be opened for now (streams per
+                 * connection): ATTACH again after a pause */
+                if (net_busy_wait(&busy, a, e) < 0)
+                    return -1;
+                if (stream_attach(s, *c, e) < 0 && !e->lost)
+                    return -1;
+                continue;
+            }
             if (!e->lost)
                 return -1;
         }
-reconnect:
         if (lost_since < 0)
             lost_since = now;
-        int64_t budget = CLIENT_RECONNECT_MS - (now - lost_since);
+        int64_t budget = a->reconnect_ms - (now - lost_since);
         if (budget <= 0) {
-            client_err_append(e, " (gave up after %d s)", CLIENT_RECONNECT_MS / 1000);
+            if (a->reconnect_ms > 0)
+                client_err_append(e, " (gave up after %lld s)",
+                                  (long long)(a->reconnect_ms / 1000));
             e->status = EX_TEMPFAIL;
             return -1;
         }
-        client_warn("%s; reconnecting", e->msg);
+        ui_warn("%s; reconnecting", e->msg);
         net_close(*c);
         *c = net_open_retry(a, budget, e);
         if (!*c)
             return -1;
         if (stream_attach(s, *c, e) < 0 && !e->lost)
             return -1;
-        last_rx = client_now_ms();
         /* a failed send shows up as a closed connection on the next receive */
     }
     return 0;
@@ -240,47 +250,46 @@ int stream_result(stream_ctx *s, client_err *e)
     const char *state = proto_state_name(s->end_state);
 
     if (s->end_state == PROTO_JOB_DONE && s->out && output_commit(s->out, e) < 0) {
-        progress_suspend();
+        ui_progress_suspend();
         return -1;
     }
     if (s->end_state == PROTO_JOB_DONE && s->have_info)
         /* the last PROGRESS may have been paced away: done is 100% */
-        progress_tile(s->info.tiles_x * s->info.tiles_y,
-                      s->info.tiles_x * s->info.tiles_y);
-    progress_finish();
-    if (client_json) {
-        jsonout_begin(state);
-        jsonout_u64("job", s->job_id);
-        jsonout_u64("rays", s->end_rays);
-        jsonout_u64("elapsed_ms", s->end_elapsed_ms);
+        ui_progress_tile(s->info.tiles_x * s->info.tiles_y,
+                         s->info.tiles_x * s->info.tiles_y);
+    ui_progress_finish();
+    if (ui_json_mode()) {
+        ui_json_begin(state);
+        ui_json_u64("job", s->job_id);
+        ui_json_u64("rays", s->end_rays);
+        ui_json_u64("elapsed_ms", s->end_elapsed_ms);
         if (s->out)
-            jsonout_u64("tiles_received", output_tiles_written(s->out));
+            ui_json_u64("tiles_received", output_tiles_written(s->out));
         if (s->end_state == PROTO_JOB_DONE && s->out)
-            jsonout_cstr("output", output_path(s->out));
+            ui_json_cstr("output", output_path(s->out));
         if (s->end_message[0])
-            jsonout_cstr("message", s->end_message);
-        jsonout_end();
+            ui_json_cstr("message", s->end_message);
+        ui_json_end();
     }
     switch (s->end_state) {
     case PROTO_JOB_DONE:
         if (s->out)
-            client_note("job %" PRIu64 " done: %.3g rays in %.1f s; wrote %s",
-                        s->job_id, (double)s->end_rays,
-                        (double)s->end_elapsed_ms / 1000.0, output_path(s->out));
+            ui_note("job %" PRIu64 " done: %.3g rays in %.1f s; wrote %s",
+                    s->job_id, (double)s->end_rays,
+                    (double)s->end_elapsed_ms / 1000.0, output_path(s->out));
         else
-            client_note("job %" PRIu64 " done: %.3g rays in %.1f s", s->job_id,
-                        (double)s->end_rays, (double)s->end_elapsed_ms / 1000.0);
+            ui_note("job %" PRIu64 " done: %.3g rays in %.1f s", s->job_id,
+                    (double)s->end_rays, (double)s->end_elapsed_ms / 1000.0);
         return 0;
     case PROTO_JOB_FAILED:
-        progress_suspend();
-        fprintf(stderr, "tessera: job %" PRIu64 " failed%s%s%s\n", s->job_id,
-                s->end_message[0] ? " (" : "", s->end_message,
-                s->end_message[0] ? ")" : "");
+        ui_error("job %" PRIu64 " failed%s%s%s", s->job_id,
+                 s->end_message[0] ? " (" : "", s->end_message,
+                 s->end_message[0] ? ")" : "");
         return CLIENT_EX_FAILED;
     default:
-        fprintf(stderr, "tessera: job %" PRIu64 " was cancelled%s%s%s\n",
-                s->job_id, s->end_message[0] ? " (" : "", s->end_message,
-                s->end_message[0] ? ")" : "");
+        ui_error("job %" PRIu64 " was cancelled%s%s%s", s->job_id,
+                 s->end_message[0] ? " (" : "", s->end_message,
+                 s->end_message[0] ? ")" : "");
         return CLIENT_EX_CANCELLED;
     }
 }
@@ -294,7 +303,7 @@ int stream_follow(uint64_t job, uint32_t flags, output *out, const net_addr *a,
 
     if (!c)
         return -1;
-    progress_start(job);
+    ui_progress_start(job);
     stream_init(&st, job, flags, 0, out);
     if ((stream_attach(&st, c, e) == 0 || e->lost) && stream_run(&st, &c, a, e) == 0)
         rc = stream_result(&st, e);

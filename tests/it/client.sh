@@ -5,7 +5,9 @@
 # wait, cancel, priority and fetch behave (also after a daemon restart and
 # across a restart in the middle of a stream); --json lines parse; bad
 # scenes, missing files, unreachable or lying servers give the documented
-# exit codes and say where; Ctrl-C leaves the job rendering and no file.
+# exit codes and say where; Ctrl-C leaves the job rendering and no file; a
+# busy server is waited for, a limit on one's own jobs is not; a quiet
+# server is pinged and a stopped one gives exit 75 and the fetch command.
 . tests/lib.sh
 TESSERA="$B/tessera"
 
@@ -187,15 +189,14 @@ check "the queue is held" hold_queue
 "$TESSERA" submit scenes/fig1.json --spp 32 --width 320 --height 180 \
     -o "$T_TMP/int.exr" 2>"$T_TMP/int.err" &
 cpid=$!
-i=0
-while [ $i -lt 400 ] && ! grep -q accepted "$T_TMP/int.err"; do sleep 0.025; i=$((i + 1)); done
+check "the job to interrupt is accepted" wait_grep accepted "$T_TMP/int.err"
 intjob=$(sed -n 's/.*job \([0-9][0-9]*\).*/\1/p' "$T_TMP/int.err" | head -n 1)
 check "the job is held queued when SIGINT comes" sh -c \
     "'$TESSERA' --json status '$intjob' | grep -q '\"state\":\"queued\"'"
 kill -INT $cpid
 wait $cpid
 check "SIGINT exits 130" test $? -eq 130
-check "SIGINT names the job and fetch" grep -Eq 'job [0-9]+ keeps rendering.*tessera fetch' "$T_TMP/int.err"
+check "SIGINT names the job and fetch" grep -Eq 'job [0-9]+ keeps rendering.*tessera( --server [^ ]+)? fetch' "$T_TMP/int.err"
 check "SIGINT leaves no file" sh -c "! ls '$T_TMP'/int.exr* 2>/dev/null"
 check "the job is still there, unfinished" sh -c \
     "'$TESSERA' --json status '$intjob' | grep -q '\"state\":\"queued\"'"
@@ -235,19 +236,53 @@ check "fetch after a daemon restart" "$TESSERA" -q fetch "$id" -o "$T_TMP/f2.exr
 check "same pixels after the restart" "$EXRCHECK" same "$T_TMP/f2.exr" "$T_TMP/f.exr"
 
 # a restart in the middle of a stream: the client reconnects (the socket path
-# stays the same) and resumes with the tiles it has; the file is complete
-"$TESSERA" --server "$D_SOCK" --json submit scenes/fig1.json --spp 32 \
-    --width 320 --height 180 -o "$T_TMP/re.exr" >"$T_TMP/re.out" 2>"$T_TMP/re.err" &
+# stays the same) and resumes with the tiles it has; the file is complete.
+# The queue is held and stepped, never released, until the client has
+# written tiles: the job is surely part way, and the client mid-stream,
+# when the daemon stops (a restarted daemon's queue runs again).
+RE_OPTS="--spp 32 --width 320 --height 180 --tile 32"   # 60 tiles
+# re_tiles: the tiles_received of the client's last progress event
+re_tiles() {
+    sed -n 's/.*"tiles_received":\([0-9]*\).*/\1/p' "$T_TMP/re.out" | tail -n 1
+}
+check "the queue is held" hold_queue
+# shellcheck disable=SC2086
+"$TESSERA" --server "$D_SOCK" --json submit scenes/fig1.json $RE_OPTS \
+    -o "$T_TMP/re.exr" >"$T_TMP/re.out" 2>"$T_TMP/re.err" &
 cpid=$!
-i=0
-while [ $i -lt 100 ] && ! grep -q '"tiles_received":[1-9]' "$T_TMP/re.out"; do
-    sleep 0.05; i=$((i + 1)); done
+check "the job is accepted" wait_grep '"event":"accepted"' "$T_TMP/re.out"
+rejob=$(sed -n 's/.*"event":"accepted","job":\([0-9]*\).*/\1/p' "$T_TMP/re.out")
+steps=0
+while [ $steps -lt 100 ]; do
+    step_queue || break
+    steps=$((steps + 1))
+    k=0         # the tiles taken in the step finish and reach the client
+    while [ "$(re_tiles)" = 0 ] || [ -z "$(re_tiles)" ]; do
+        k=$((k + 1))
+        [ $k -gt 40 ] && break
+        sleep 0.025
+    done
+    [ -n "$(re_tiles)" ] && [ "$(re_tiles)" -gt 0 ] && break
+done
+pre=$(re_tiles)
+check "the client has written tiles after $steps steps of the queue (${pre:-none} of 60)" \
+    sh -c "[ -n '$pre' ] && [ '$pre' -ge 1 ] && [ '$pre' -lt 60 ]"
+check "... and is still streaming" kill -0 "$cpid"
+check "the job is unfinished when the daemon stops" sh -c "'$TESSERA' --json status '$rejob' |
+    python3 -c 'import json, sys; j = json.load(sys.stdin)
+assert j[\"state\"] in (\"queued\", \"running\") and j[\"tiles_done\"] < j[\"tiles_total\"], j'"
 stop_daemon
 start_daemon
 wait $cpid
-check "submit survives a daemon restart mid-stream" test $? -eq 0
+rerc=$?
+check "submit survives a daemon restart mid-stream (exit $rerc)" [ "$rerc" -eq 0 ]
 check "it reconnected" grep -q reconnect "$T_TMP/re.err"
-"$TESSERAD" render scenes/fig1.json -o "$T_TMP/re-ref.exr" -q --spp 32 --width 320 --height 180
+check "... and finished on the new daemon with every tile" python3 -c "
+import json
+ev = [json.loads(l) for l in open('$T_TMP/re.out')]
+assert ev[-1]['event'] == 'done' and ev[-1]['tiles_received'] == 60, ev[-1]"
+# shellcheck disable=SC2086
+"$TESSERAD" render scenes/fig1.json -o "$T_TMP/re-ref.exr" -q $RE_OPTS
 check "the resumed image equals the one-shot" "$EXRCHECK" same "$T_TMP/re.exr" "$T_TMP/re-ref.exr"
 
 # the same for a scene with a mesh passed as an open file (FILES, Unix
@@ -329,6 +364,126 @@ assert ev[-1]['event'] == 'done', ev"
 check "one job, not two" sh -c "[ \$('$TESSERA' list | grep -c resubmitted) -eq 1 ]"
 check "the resubmitted image equals the one-shot" \
     "$EXRCHECK" same "$T_TMP/rs.exr" "$T_TMP/small-ref.exr"
+
+# --- a busy server is waited for; a limit on one's own jobs is not ---------
+# max_connections 2, held by a helper that did HELLO on both: the client is
+# refused with BUSY and waits (--wait-busy, on by default); once it says so,
+# the helper goes and the same command goes through.
+stop_daemon
+D_SPOOL=$T_TMP/spool-busy
+start_daemon --max-connections 2 --max-jobs-per-owner 1 || exit 1
+cat >"$T_TMP/holder.py" <<'PY'
+import sys, threading
+sys.dont_write_bytecode = True
+sys.path.insert(0, 'tests/it')
+import pyclient as pc
+conns = []
+for i in range(int(sys.argv[2])):
+    c = pc.Conn(sys.argv[1])
+    c.hello()
+    conns.append(c)
+print('holding', len(conns), flush=True)
+threading.Event().wait()
+PY
+# hold_conns N: the helper holds N connections (its pid in $H_PID)
+hold_conns() {
+    : >"$T_TMP/holder.out"
+    python3 "$T_TMP/holder.py" "$D_ADDR" "$1" >"$T_TMP/holder.out" 2>&1 &
+    H_PID=$!
+    wait_grep "^holding $1\$" "$T_TMP/holder.out"
+}
+free_conns() {
+    kill "$H_PID" 2>/dev/null
+    wait "$H_PID" 2>/dev/null
+}
+check "the helper holds both connections" hold_conns 2
+"$TESSERA" submit scenes/tiny.json -o "$T_TMP/busy.exr" 2>"$T_TMP/busy.err" &
+cpid=$!
+check "refused with BUSY, the client says it waits" \
+    wait_grep 'server is busy: too many connections.*waiting up to 60 s' "$T_TMP/busy.err"
+free_conns
+wait $cpid
+brc=$?
+check "once a connection is free the submit goes through (exit $brc)" [ "$brc" -eq 0 ]
+check "... and writes the image" "$EXRCHECK" same "$T_TMP/busy.exr" "$T_TMP/od-ref.exr"
+check "... saying it waited once" [ "$(grep -c 'waiting up to' "$T_TMP/busy.err")" -eq 1 ]
+check "the helper holds both connections again" hold_conns 2
+check_fails "--wait-busy=0: exit 69 at once" 69 'server is busy: too many connections' \
+    "$TESSERA" --wait-busy=0 list
+check "... without waiting" sh -c "! grep -q 'waiting' '$T_TMP/err'"
+check_fails "--no-wait-busy: the same" 69 'server is busy: too many connections' \
+    "$TESSERA" status 1 --no-wait-busy
+check "... without waiting" sh -c "! grep -q 'waiting' '$T_TMP/err'"
+free_conns
+
+# max_jobs_per_owner 1, one job held queued: the next submit is refused with
+# LIMIT, at once and for good, whatever --wait-busy says
+check "the queue is held" hold_queue
+lim=$("$TESSERA" submit --detach scenes/tiny.json 2>/dev/null)
+check "one job queued ($lim)" sh -c "'$TESSERA' --json status '$lim' | grep -q '\"state\":\"queued\"'"
+check_fails "the owner's second job: LIMIT, exit 69" 69 \
+    'already has 1 jobs queued or running, the limit \(LIMIT\)' \
+    "$TESSERA" -v --wait-busy=60 submit scenes/tiny.json -o "$T_TMP/lim.exr"
+check "... not retried" sh -c "! grep -Eq 'waiting|asking again' '$T_TMP/err'"
+check "... and no file" sh -c "! ls '$T_TMP'/lim.exr* 2>/dev/null"
+check "cancel the held job" "$TESSERA" -q cancel "$lim"
+check "the queue is released" release_queue
+stop_daemon
+D_SPOOL=$T_TMP/spool
+start_daemon || exit 1
+
+# --- a quiet server is pinged; a stopped one is noticed -------------------------
+# wait_count PATTERN FILE N: until FILE has N lines matching PATTERN
+# (grep -E), 20 s at most
+wait_count() {
+    _i=0
+    while [ $_i -lt 800 ]; do
+        [ "$(grep -Ec -- "$1" "$2" 2>/dev/null)" -ge "$3" ] && return 0
+        sleep 0.025
+        _i=$((_i + 1))
+    done
+    return 1
+}
+# Held queued, the job's stream is quiet (a PROGRESS every 30 s): with
+# --server-timeout 2 the client pings after 1 s of silence, and the PONGs
+# keep the connection; -v says so on stderr.
+check "the queue is held" hold_queue
+"$TESSERA" -v --server-timeout 2 submit scenes/tiny.json -o "$T_TMP/ka.exr" \
+    2>"$T_TMP/ka.err" &
+cpid=$!
+check "a quiet server is pinged, twice" wait_count 'sent PING' "$T_TMP/ka.err" 2
+check "... and answers" wait_count 'PONG after' "$T_TMP/ka.err" 2
+check "the queue is released" release_queue
+wait $cpid
+krc=$?
+check "the answered pings kept the stream (exit $krc)" [ "$krc" -eq 0 ]
+check "... never taking the server for gone" sh -c "! grep -q 'not answered' '$T_TMP/ka.err'"
+check "... and the image is whole" "$EXRCHECK" same "$T_TMP/ka.exr" "$T_TMP/od-ref.exr"
+
+# A stopped daemon (SIGSTOP) answers nothing: after --server-timeout the
+# client says so, tries to reconnect for --reconnect, and exits 75 naming
+# the command that fetches the job later, which works once the daemon runs
+# again. Held queued, so the job is unfinished when the daemon stops.
+check "the queue is held" hold_queue
+"$TESSERA" --server-timeout 2 --reconnect 2 submit scenes/tiny.json \
+    -o "$T_TMP/st.exr" 2>"$T_TMP/st.err" &
+cpid=$!
+check "the job is accepted" wait_grep 'job [0-9]+ accepted' "$T_TMP/st.err"
+kill -STOP "$D_PID"
+wait $cpid
+src=$?
+kill -CONT "$D_PID"
+check "a stopped server: exit 75 (exit $src)" [ "$src" -eq 75 ]
+check "... saying it does not answer, reconnecting" \
+    grep -q 'the server has not answered for 2 s; reconnecting' "$T_TMP/st.err"
+check "... and giving up after --reconnect" grep -q 'gave up after 2 s' "$T_TMP/st.err"
+check "... leaving no file" sh -c "! ls '$T_TMP'/st.exr* 2>/dev/null"
+later=$(sed -n 's/.*`\(tessera [^`]*\)` gets the image later.*/\1/p' "$T_TMP/st.err")
+check "... naming the fetch command with the server ($later)" sh -c \
+    "echo '$later' | grep -Eq '^tessera --server $D_ADDR fetch [0-9]+ -o $T_TMP/st\\.exr\$'"
+check "the queue is released" release_queue
+check "the printed command fetches the image" sh -c "${later:+\"\$0\"}${later#tessera}" "$TESSERA"
+check "... whole" "$EXRCHECK" same "$T_TMP/st.exr" "$T_TMP/od-ref.exr"
 
 # --- a server that lies ----------------------------------------------------------
 # answers HELLO properly, then sends IMAGE_INFO and a TILE outside the grid
