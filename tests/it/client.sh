@@ -366,12 +366,12 @@ check "the resubmitted image equals the one-shot" \
     "$EXRCHECK" same "$T_TMP/rs.exr" "$T_TMP/small-ref.exr"
 
 # --- a busy server is waited for; a limit on one's own jobs is not ---------
-# max_connections 2, held by a helper that did HELLO on both: the client is
+# max_connections 2 (no reserve), held by a helper that did HELLO on both: the client is
 # refused with BUSY and waits (--wait-busy, on by default); once it says so,
 # the helper goes and the same command goes through.
 stop_daemon
 D_SPOOL=$T_TMP/spool-busy
-start_daemon --max-connections 2 --max-jobs-per-owner 1 || exit 1
+start_daemon --max-connections 2 --connection-reserve 0 --max-jobs-per-owner 1 || exit 1
 cat >"$T_TMP/holder.py" <<'PY'
 import sys, threading
 sys.dont_write_bytecode = True
