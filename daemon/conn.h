@@ -26,7 +26,8 @@ typedef struct stream {
     uint32_t flags;             /* PROTO_STREAM_* */
     uint32_t tag;               /* of the request that opened it */
     uint8_t *sent;              /* tiles the client has */
-    uint32_t ntiles, nsent, scan;
+    uint32_t ntiles, nsent;
+    uint32_t cursor;            /* tiles of the log's order looked at */
     int info_sent;
     int64_t last_progress_ms;
     uint32_t last_progress_done;

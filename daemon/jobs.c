@@ -45,6 +45,7 @@ struct job {
     double run_start;           /* monotonic seconds this run began, or 0 */
     uint64_t run_elapsed_base;  /* m.elapsed_ms when this run began */
     uint32_t run_tiles;         /* tiles rendered in this run */
+    uint32_t qpos;              /* scratch for jobs_foreach: queue position */
     atomic_int abort;           /* cancelled or stopping: drop tiles now */
     pthread_mutex_t meta_lock;  /* orders meta.json writes */
     struct job *next;           /* table, in id order */
@@ -139,11 +140,10 @@ jobs_event *jobs_events_take(void)
     pthread_mutex_lock(&J.lock);
     jobs_event *e = J.ev_head;
     J.ev_head = J.ev_tail = NULL;
-    for (jobs_event *x = e; x; x = x->next)
-        if (x->kind == JOBS_EV_CHANGED)
-            for (job *j = J.head; j; j = j->next)
-                if (j->m.id == x->job_id)
-                    j->event_pending = 0;
+    /* a job has at most one CHANGED event pending (push_changed): every
+     * flag goes down with the list, in one pass over the table */
+    for (job *j = J.head; j; j = j->next)
+        j->event_pending = 0;
     pthread_mutex_unlock(&J.lock);
     return e;
 }
@@ -1225,7 +1225,41 @@ static uint32_t queue_pos(const job *q)
     return pos;
 }
 
-static void snapshot(job *j, jobs_snapshot *s)
+/* Run order among queued jobs, for the sort in number_queue. */
+static int queue_cmp(const void *a, const void *b)
+{
+    const job *x = *(job *const *)a, *y = *(job *const *)b;
+    if (x->m.priority != y->m.priority)
+        return x->m.priority > y->m.priority ? -1 : 1;
+    return x->m.id < y->m.id ? -1 : x->m.id > y->m.id;
+}
+
+/* Sets every job's qpos to its queue_pos in one sort, not one scan of the
+ * table per job: a LIST of 1000 queued jobs is not a million comparisons.
+ * Returns -1 (qpos unset) when out of memory. Called with J.lock held. */
+static int number_queue(void)
+{
+    size_t n = 0, k = 0;
+    for (job *j = J.head; j; j = j->next)
+        n += j->m.state == PROTO_JOB_QUEUED;
+    job **q = malloc((n ? n : 1) * sizeof *q);
+    if (!q)
+        return -1;
+    for (job *j = J.head; j; j = j->next) {
+        j->qpos = 0;
+        if (j->m.state == PROTO_JOB_QUEUED)
+            q[k++] = j;
+    }
+    qsort(q, n, sizeof *q, queue_cmp);
+    for (k = 0; k < n; k++)
+        q[k]->qpos = (uint32_t)k + 1;
+    free(q);
+    return 0;
+}
+
+/* Fills s from j; the queue position from j->qpos when numbered (a LIST),
+ * else counted. Called with J.lock held. */
+static void snapshot_at(job *j, jobs_snapshot *s, int numbered)
 {
     proto_job_info *i = &s->info;
     memset(s, 0, sizeof *s);
@@ -1240,7 +1274,7 @@ static void snapshot(job *j, jobs_snapshot *s)
     i->width = (uint32_t)j->m.info.width;
     i->height = (uint32_t)j->m.info.height;
     i->spp = j->m.spp;
-    i->queue_pos = queue_pos(j);
+    i->queue_pos = numbered ? j->qpos : queue_pos(j);
     i->rays = j->m.rays;
     i->submitted_ms = j->m.submitted_ms;
     i->started_ms = j->m.started_ms;
@@ -1275,6 +1309,11 @@ static void snapshot(job *j, jobs_snapshot *s)
     ii->channels = PROTO_CHANNELS;
 }
 
+static void snapshot(job *j, jobs_snapshot *s)
+{
+    snapshot_at(j, s, 0);
+}
+
 int jobs_snapshot_get(uint64_t id, jobs_snapshot *out)
 {
     pthread_mutex_lock(&J.lock);
@@ -1293,11 +1332,12 @@ uint32_t jobs_foreach(uint32_t mask, uint32_t max,
     if (!s)
         return 0;
     pthread_mutex_lock(&J.lock);
+    int numbered = number_queue() == 0;
     for (job *j = J.head; j; j = j->next) {
         if (mask && !(mask & (1u << j->m.state)))
             continue;
         if (n++ < max) {
-            snapshot(j, s);
+            snapshot_at(j, s, numbered);
             fn(ctx, s);
         }
     }
@@ -1424,7 +1464,10 @@ void jobs_release(job *j)
 }
 
 uint32_t jobs_ntiles(job *j) { return j->ntiles; }
-int jobs_tile_done(job *j, uint32_t i) { return spool_tiles_has(j->tiles, i); }
+int jobs_tile_nth(job *j, uint32_t k, uint32_t *tile)
+{
+    return spool_tiles_nth(j->tiles, k, tile);
+}
 int64_t jobs_tile_read(job *j, uint32_t i, uint8_t *buf, size_t cap)
 {
     return spool_tiles_read(j->tiles, i, buf, cap);

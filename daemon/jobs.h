@@ -130,10 +130,10 @@ int jobs_set_priority(uint64_t id, int32_t prio, uint8_t *state, proto_err *err)
 job *jobs_acquire(uint64_t id);
 void jobs_release(job *j);
 
-/* For a held job: its tile count, whether tile i is in the spool, and its
- * chunk read into buf (returns the length, or -1). */
+/* For a held job: its tile count, its k-th tile in the order they reached
+ * the spool, and tile i's chunk read into buf (returns the length, or -1). */
 uint32_t jobs_ntiles(job *j);
-int jobs_tile_done(job *j, uint32_t i);
+int jobs_tile_nth(job *j, uint32_t k, uint32_t *tile);  /* spool_tiles_nth */
 int64_t jobs_tile_read(job *j, uint32_t i, uint8_t *buf, size_t cap);
 
 /* Fails jobs that have rendered past max_job_time, and removes finished

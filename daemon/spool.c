@@ -75,6 +75,7 @@ struct spool_tiles {
     uint64_t end;                   /* append position */
     uint64_t *off;                  /* chunk offset per tile, 0 = absent */
     uint32_t *len;
+    uint32_t *order;                /* tiles in the order they were appended */
 };
 
 static void put32(uint8_t *p, uint32_t v)
@@ -725,7 +726,8 @@ spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
     t->ntiles = ntiles;
     t->off = calloc(ntiles, sizeof *t->off);
     t->len = calloc(ntiles, sizeof *t->len);
-    if (!t->off || !t->len) {
+    t->order = calloc(ntiles, sizeof *t->order);
+    if (!t->off || !t->len || !t->order) {
         free(t->off);
         t->off = NULL;              /* no lock to destroy */
         goto oom;
@@ -758,6 +760,7 @@ spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
         if (!t->off[i]) {
             t->off[i] = pos + TILE_HDR;
             t->len[i] = len;
+            t->order[t->present] = i;
             t->present++;
             *rays += get64(hdr + 16);
         }
@@ -857,6 +860,7 @@ void spool_tiles_close(spool_tiles *t)
         pthread_mutex_destroy(&t->lock);
     free(t->off);
     free(t->len);
+    free(t->order);
     free(t);
 }
 
@@ -866,6 +870,16 @@ uint32_t spool_tiles_count(spool_tiles *t)
     uint32_t n = t->present;
     pthread_mutex_unlock(&t->lock);
     return n;
+}
+
+int spool_tiles_nth(spool_tiles *t, uint32_t k, uint32_t *tile)
+{
+    pthread_mutex_lock(&t->lock);
+    int there = k < t->present;
+    if (there)
+        *tile = t->order[k];
+    pthread_mutex_unlock(&t->lock);
+    return there;
 }
 
 int spool_tiles_has(spool_tiles *t, uint32_t i)
@@ -937,6 +951,7 @@ int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,
     t->end = pos;
     t->off[i] = at + TILE_HDR;
     t->len[i] = len;
+    t->order[t->present] = i;
     t->present++;
     pthread_mutex_unlock(&t->lock);
     return 0;

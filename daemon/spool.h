@@ -131,6 +131,11 @@ int spool_tiles_discard(spool *sp, uint64_t id, char *err, size_t errlen);
 uint32_t spool_tiles_count(spool_tiles *t);
 int spool_tiles_has(spool_tiles *t, uint32_t i);
 
+/* The k-th tile appended (counting from 0, in the log's order): 1 with
+ * *tile set, or 0 if fewer than k + 1 tiles are present. A reader that
+ * keeps k finds each new tile in O(1). */
+int spool_tiles_nth(spool_tiles *t, uint32_t k, uint32_t *tile);
+
 /* Appends tile i's chunk (len bytes) with the rays it took. A tile already
  * present is left as it is (returns 0). -1 on an I/O error. */
 int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,

@@ -144,15 +144,15 @@ int stream_pump(conn *c, int k, int64_t now)
                 drained = 0;    /* the rest when the output has room */
                 break;
             }
+            /* the next tile in the log's order: each pump costs the tiles
+             * it sends, not a scan of the whole image */
             size_t bl = proto_bitmap_bytes(s->ntiles);
-            while (s->scan < s->ntiles && proto_bitmap_get(s->sent, bl, s->scan))
-                s->scan++;
-            uint32_t i = s->scan;
-            while (i < s->ntiles && (proto_bitmap_get(s->sent, bl, i) ||
-                                     !jobs_tile_done(s->j, i)))
-                i++;
-            if (i >= s->ntiles)
+            uint32_t i;
+            if (!jobs_tile_nth(s->j, s->cursor, &i))
                 break;          /* nothing new rendered yet */
+            s->cursor++;
+            if (proto_bitmap_get(s->sent, bl, i))
+                continue;       /* the client had it (ATTACH's bitmap) */
             int64_t n = jobs_tile_read(s->j, i, tilebuf, PROTO_MAX_TILE_BYTES);
             if (n < 0) {
                 log_warnx("job %" PRIu64 ": tile %u unreadable in the spool",
