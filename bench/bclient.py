@@ -120,3 +120,56 @@ def burst(server, scene_path, jobs, concurrency, **overrides):
         raise RuntimeError('%d of %d jobs failed, first: %s'
                            % (len(errors), jobs, errors[0]))
     return elapsed, results
+
+
+def ping_rtts(server, n):
+    """n PING round trips on one connection, one at a time: their times in
+    seconds."""
+    conn = pc.Conn(server, 30.0)
+    if conn.sock.family != socket.AF_UNIX:
+        conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    out = []
+    try:
+        conn.hello()
+        for k in range(n):
+            t0 = time.monotonic()
+            conn.send(pc.PING, 3, struct.pack('<Q', k))
+            while True:
+                mtype, _, p = conn.recv_frame()
+                if mtype == pc.PONG:
+                    break
+            out.append(time.monotonic() - t0)
+    finally:
+        conn.close()
+    return out
+
+
+def stream_quietly(server, job):
+    """Opens a stream of job (tiles and progress) and, once its IMAGE_INFO
+    came, reads whatever else comes on a thread of its own; returns a
+    function that ends it."""
+    conn = pc.Conn(server, 30.0)
+    conn.hello()
+    conn.send(pc.ATTACH, 2, pc.attach_payload(job, pc.F_TILES | pc.F_PROGRESS))
+    while conn.recv_frame()[0] != pc.IMAGE_INFO:
+        pass
+    stop = threading.Event()
+
+    def run():
+        conn.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                conn.recv_frame()
+            except socket.timeout:
+                continue
+            except (OSError, EOFError):
+                return
+
+    t = threading.Thread(target=run)
+    t.start()
+
+    def end():
+        stop.set()
+        t.join()
+        conn.close()
+    return end

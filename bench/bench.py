@@ -51,6 +51,8 @@ TARGETS = {
     'daemon_overhead': 0.05,    # daemon end to end / one-shot - 1
     'first_tile_s': 0.050,      # accepted -> first TILE, fig3
     'encode_share': 0.05,       # RLE encode / worker time
+    'ping_streaming_s': 0.002,  # PING round trip beside a 4M-tile stream
+    'attack_rss_kb': 32 * 1024,  # RSS after an attack - before it
 }
 
 
@@ -503,6 +505,94 @@ class Bench:
             self.failures.append('burst: %r' % e)
         return res
 
+    def bounds(self):
+        """What the resource bounds cost and hold: a PING's round trip
+        while a 4M-tile job streams (queued, so the stream has nothing to
+        send: it used to scan every tile on each pass), and the daemon's
+        memory under the attacks of tests/it/bounds.py."""
+        d = tempfile.mkdtemp(prefix='bounds.', dir=self.tmp)
+        sock = os.path.join(d, 'tesserad.sock')
+        dout = os.path.join(d, 'tesserad.out')
+        conf = os.path.join(d, 'bounds.conf')
+        with open(conf, 'w') as f:
+            f.write('max_connections = 400\nmax_connections_per_owner = 300\n')
+        with open(dout, 'wb') as o, \
+                open(os.path.join(d, 'tesserad.log'), 'wb') as dlog:
+            p = subprocess.Popen(
+                [self.tesserad, '--config', conf, '--listen', '127.0.0.1:0',
+                 '--socket', sock, '--spool', os.path.join(d, 'spool'),
+                 '--log-level', 'info'], stdout=o, stderr=dlog)
+        addr = None
+        for _ in range(200):
+            with open(dout) as f:
+                m = re.search(r'listening on (\S+)', f.read())
+            if m:
+                addr = m.group(1)
+                break
+            if p.poll() is not None:
+                break
+            time.sleep(0.05)
+        res = {}
+        try:
+            if not addr:
+                self.failures.append('bounds: tesserad did not start')
+                return
+            side = 4096 if self.quick else 16384
+            tiles = (side // 8) ** 2
+            n = 50 if self.quick else 400
+            self.log('bounds: PING round trips, then beside a stream of a '
+                     'queued %d-tile job' % tiles)
+            res['ping_idle'] = stats_of(bclient.ping_rtts(addr, n))
+            p.send_signal(signal.SIGUSR1)       # hold the queue
+            for _ in range(200):
+                with open(os.path.join(d, 'tesserad.log')) as f:
+                    if 'queue paused' in f.read():
+                        break
+                time.sleep(0.05)
+            _, _, rc, out = self.spawn(
+                [self.tessera, '--server', addr, 'submit', '--detach',
+                 os.path.join(ROOT, 'scenes', 'tiny.json'), '--width',
+                 str(side), '--height', str(side), '--spp', '1', '--tile',
+                 '8'], logname='bounds.submit')
+            job = int(out.split()[-1]) if rc == 0 else None
+            if job:
+                end = bclient.stream_quietly(addr, job)
+                res['ping_streaming'] = stats_of(bclient.ping_rtts(addr, n))
+                res['ping_streaming']['tiles'] = tiles
+                end()
+                self.spawn([self.tessera, '--server', addr, '-q', 'cancel',
+                            str(job)], logname='bounds.cancel')
+            else:
+                self.failures.append('bounds: the %d-tile job was refused: %s'
+                                     % (tiles, out))
+            p.send_signal(signal.SIGUSR2)
+            for attack in ('pings', 'readers'):
+                self.log('bounds: daemon memory under the %s attack' % attack)
+                js = os.path.join(d, attack + '.json')
+                cmd = [sys.executable, os.path.join(ROOT, 'tests', 'it',
+                                                    'bounds.py'), attack,
+                       '--server', addr, '--pid', str(p.pid), '--tessera',
+                       self.tessera, '--tmp', d, '--json', js,
+                       '--scene', os.path.join(ROOT, 'scenes', 'tiny.json')]
+                if self.quick:
+                    cmd += ['--readers', '20']
+                _, _, rc, out = self.spawn(cmd, logname='bounds.' + attack)
+                if rc != 0:
+                    self.failures.append('bounds %s: %s' % (attack,
+                                                            out.strip()))
+                    continue
+                with open(js) as f:
+                    res[attack] = json.load(f)
+        finally:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            self.res['bounds'] = res
+            shutil.rmtree(d, ignore_errors=True)
+
     def compression(self):
         sph = os.path.join(ROOT, 'scenes', 'spheres.json')
         if self.quick:
@@ -629,6 +719,17 @@ class Bench:
         rows.append(('... the 1M-triangle scene at AVX2',
                      p1['wall']['median'] / m2['wall'] if m2 and p1 else None,
                      lambda v: v >= TARGETS['mesh_speedup'], x))
+        bd = self.res.get('bounds', {})
+        rows.append(('PING round trip <= 2 ms (median) while a 4M-tile job '
+                     'streams', bd.get('ping_streaming', {}).get('median'),
+                     lambda v: v <= TARGETS['ping_streaming_s'],
+                     lambda v: '%.2f ms' % (1000 * v)))
+        back = [bd[k]['after_kb'] - bd[k]['idle_kb'] for k in
+                ('pings', 'readers') if k in bd]
+        rows.append(('daemon RSS back within 32 MiB of idle after each '
+                     'attack (worst)', max(back) if back else None,
+                     lambda v: v <= TARGETS['attack_rss_kb'],
+                     lambda v: '%+.1f MiB' % (v / 1024)))
         for name, v, ok, fmt in rows:
             self.res['targets'].append(dict(
                 target=name, value=v, met=None if v is None else ok(v),
@@ -671,6 +772,7 @@ class Bench:
         self.run_probe()
         self.scaling()
         self.daemon()
+        self.bounds()
         self.compression()
         self.isas()
         self.targets()
@@ -988,6 +1090,37 @@ def report(res):
             L.append('Daemon peak RSS over all of this: %s MiB.'
                      % mib(d['daemon_peak_rss_kb']))
             L.append('')
+
+    bd = res.get('bounds')
+    if bd:
+        L.append('### Bounds: a legitimate user beside an attacker')
+        L.append('')
+        L.append('PING round trip on TCP loopback, one at a time, ms median '
+                 '(min–max):')
+        L.append('')
+        head(L, 'beside', 'round trip ms')
+        for k, what in (('ping_idle', 'nothing'),
+                        ('ping_streaming', 'a client streaming a queued '
+                         'job of %s tiles (16384², 8-pixel tiles)')):
+            r = bd.get(k)
+            if r:
+                L.append(row(what % r['tiles'] if '%s' in what else what,
+                             '%.3f (%.3f–%.3f)' % (1000 * r['median'],
+                                                   1000 * r['min'],
+                                                   1000 * r['max'])))
+        L.append('')
+        head(L, 'attack (tests/it/bounds.py)', 'RSS before MiB',
+             'peak MiB', 'after MiB')
+        for k, what in (('pings', '4 connections that send PINGs and never '
+                         'read'),
+                        ('readers', '%s connections that ATTACH to a 256 MiB '
+                         'job and never read')):
+            r = bd.get(k)
+            if r:
+                L.append(row(what % r.get('readers') if '%s' in what else what,
+                             mib(r['idle_kb']), mib(r['peak_kb']),
+                             mib(r['after_kb'])))
+        L.append('')
 
     comp = res.get('compression')
     if comp:

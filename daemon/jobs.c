@@ -37,7 +37,9 @@ struct job {
     rt_scene *scene;            /* while running */
     int loading;                /* a worker is building the scene */
     uint32_t cursor;            /* no untaken tile below this index */
-    uint8_t *inflight;          /* tiles being rendered */
+    uint8_t *inflight;          /* tiles being rendered; only while the
+                                 * job has a scene (a queued job of 4M
+                                 * tiles costs no 4 MiB) */
     uint32_t ninflight;
     int refs;                   /* the table holds one while listed */
     int listed;
@@ -194,13 +196,9 @@ static job *job_new(const spool_meta *m, char *err, size_t errlen)
     }
     j->m = *m;
     j->ntiles = (uint32_t)(exrio_tiles_x(&m->info) * exrio_tiles_y(&m->info));
-    j->inflight = calloc(j->ntiles, 1);
     pthread_mutex_init(&j->meta_lock, NULL);
     uint64_t rays = 0;
-    if (j->inflight)
-        j->tiles = spool_tiles_open(J.sp, m->id, j->ntiles, &rays, err, errlen);
-    else
-        snprintf(err, errlen, "out of memory");
+    j->tiles = spool_tiles_open(J.sp, m->id, j->ntiles, &rays, err, errlen);
     if (!j->tiles) {
         job_free(j);
         return NULL;
@@ -376,6 +374,27 @@ static void recover_one(void *ctx, const spool_meta *sm)
 /* --- the scheduler -------------------------------------------------- */
 
 enum work_kind { WORK_NONE, WORK_LOAD, WORK_TILE };
+
+/* Gives j its built scene, and the in-flight map that rendering needs:
+ * 0, or -1 (nothing changed) when out of memory. Called with J.lock. */
+static int give_scene(job *j, rt_scene *s)
+{
+    if (!j->inflight && !(j->inflight = calloc(j->ntiles, 1)))
+        return -1;
+    j->scene = s;
+    return 0;
+}
+
+/* Takes j's scene (and its in-flight map) away once nothing renders it:
+ * the scene to free after unlocking, or NULL. Called with J.lock. */
+static rt_scene *take_scene(job *j)
+{
+    rt_scene *s = j->scene;
+    j->scene = NULL;
+    free(j->inflight);
+    j->inflight = NULL;
+    return s;
+}
 
 /* Best runnable job and what to do on it; called with J.lock held. */
 static enum work_kind pick(job **out, uint32_t *tile)
@@ -564,8 +583,12 @@ static void *worker_main(void *arg)
                 }
             } else if (!active(j)) {
                 rt_scene_free(s);   /* cancelled while loading */
+            } else if (give_scene(j, s) < 0) {
+                rt_scene_free(s);
+                log_warnx("job %" PRIu64 " failed: out of memory", j->m.id);
+                finish(j, PROTO_JOB_FAILED, "the server ran out of memory");
+                save = 1;
             } else {
-                j->scene = s;
                 save = begin_run(j);
                 push_changed(j);
                 pthread_cond_broadcast(&J.work);
@@ -658,10 +681,8 @@ static void *worker_main(void *arg)
             push_changed(j);
         }
         rt_scene *drop = NULL;
-        if (!active(j) && j->ninflight == 0 && j->scene) {
-            drop = j->scene;
-            j->scene = NULL;
-        }
+        if (!active(j) && j->ninflight == 0 && j->scene)
+            drop = take_scene(j);
         int park = save && !active(j) && j->ninflight == 0;
         if (save || drop) {
             pthread_mutex_unlock(&J.lock);
@@ -998,10 +1019,8 @@ static void intake_one(jobs_submission *s)
     /* keep the built scene only for a job that a worker takes now; the
      * others build theirs when their turn comes (memory for queued jobs) */
     if (runs_now && jobs_ahead(j->m.priority, j->m.id) < (uint32_t)J.nworkers &&
-        !J.draining) {
-        j->scene = built;
+        !J.draining && give_scene(j, built) == 0)
         built = NULL;
-    }
     pthread_cond_broadcast(&J.work);
     pthread_mutex_unlock(&J.lock);
     rt_scene_free(built);
@@ -1375,10 +1394,8 @@ static void stop_job(job *j, uint8_t state, const char *why)
     finish(j, state, why);
     atomic_store(&j->abort, 1);     /* tiles being rendered stop at once */
     rt_scene *drop = NULL;
-    if (j->ninflight == 0 && !j->loading) {
-        drop = j->scene;
-        j->scene = NULL;
-    }
+    if (j->ninflight == 0 && !j->loading)
+        drop = take_scene(j);
     int loading = j->loading;       /* then the loader drops the upload */
     j->refs++;
     pthread_mutex_unlock(&J.lock);

@@ -76,7 +76,25 @@ struct spool_tiles {
     uint64_t *off;                  /* chunk offset per tile, 0 = absent */
     uint32_t *len;
     uint32_t *order;                /* tiles in the order they were appended */
+    /* off, len and order (16 bytes a tile, 64 MiB for 4M tiles) exist
+     * only once the log holds a tile: a queued job costs none of it */
+    int locked;                     /* lock is initialised */
 };
+
+static int index_alloc(spool_tiles *t)
+{
+    t->off = calloc(t->ntiles, sizeof *t->off);
+    t->len = calloc(t->ntiles, sizeof *t->len);
+    t->order = calloc(t->ntiles, sizeof *t->order);
+    if (t->off && t->len && t->order)
+        return 0;
+    free(t->off);
+    free(t->len);
+    free(t->order);
+    t->off = NULL;
+    t->len = t->order = NULL;
+    return -1;
+}
 
 static void put32(uint8_t *p, uint32_t v)
 {
@@ -724,15 +742,8 @@ spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
     t->sp = sp;
     t->id = id;
     t->ntiles = ntiles;
-    t->off = calloc(ntiles, sizeof *t->off);
-    t->len = calloc(ntiles, sizeof *t->len);
-    t->order = calloc(ntiles, sizeof *t->order);
-    if (!t->off || !t->len || !t->order) {
-        free(t->off);
-        t->off = NULL;              /* no lock to destroy */
-        goto oom;
-    }
     pthread_mutex_init(&t->lock, NULL);
+    t->locked = 1;
     t->fd = open(p, O_RDWR | O_CREAT | O_CLOEXEC, 0600);
     if (t->fd < 0) {
         snprintf(err, errlen, "%s: %s", p, strerror(errno));
@@ -743,6 +754,8 @@ spool_tiles *spool_tiles_open(spool *sp, uint64_t id, uint32_t ntiles,
         ssize_t r = pread(t->fd, hdr, TILE_HDR, (off_t)pos);
         if (r != TILE_HDR)
             break;
+        if (!t->off && index_alloc(t) < 0)
+            goto oom;
         uint32_t i = get32(hdr + 4), len = get32(hdr + 8), crc = get32(hdr + 12);
         if (get32(hdr) != TILE_MAGIC || i >= ntiles || len == 0 ||
             len > PROTO_MAX_TILE_BYTES)
@@ -856,7 +869,7 @@ void spool_tiles_close(spool_tiles *t)
         fdc_forget(t);
     if (t->fd >= 0)
         close(t->fd);
-    if (t->off)
+    if (t->locked)
         pthread_mutex_destroy(&t->lock);
     free(t->off);
     free(t->len);
@@ -892,7 +905,7 @@ uint32_t spool_tiles_len(spool_tiles *t, uint32_t i)
     if (i >= t->ntiles)
         return 0;
     pthread_mutex_lock(&t->lock);
-    uint32_t n = t->len[i];
+    uint32_t n = t->len ? t->len[i] : 0;
     pthread_mutex_unlock(&t->lock);
     return n;
 }
@@ -909,6 +922,11 @@ int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,
     put64(hdr + 16, rays);
 
     pthread_mutex_lock(&t->lock);
+    if (!t->off && i < t->ntiles && index_alloc(t) < 0) {
+        snprintf(err, errlen, "tile log: out of memory");
+        pthread_mutex_unlock(&t->lock);
+        return -1;
+    }
     if (i >= t->ntiles || t->len[i]) {
         pthread_mutex_unlock(&t->lock);
         return 0;
@@ -976,8 +994,8 @@ int64_t spool_tiles_read(spool_tiles *t, uint32_t i, uint8_t *buf, size_t cap)
     if (i >= t->ntiles)
         return -1;
     pthread_mutex_lock(&t->lock);
-    uint64_t off = t->off[i];
-    uint32_t len = t->len[i];
+    uint64_t off = t->off ? t->off[i] : 0;
+    uint32_t len = t->len ? t->len[i] : 0;
     int64_t n = -1;
     if (off && len <= cap) {
         if (!t->parked) {

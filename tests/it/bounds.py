@@ -15,6 +15,7 @@ gone. It prints "bounds.py NAME: ok (...)" or "FAIL: ..." and exits 0 or 1.
                max_connections_per_owner 4, connection_reserve 2)
 """
 import argparse
+import json
 import os
 import socket
 import struct
@@ -26,6 +27,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import pyclient as pc  # noqa: E402
 
 OPT = None
+RESULT = {}         # the figures, for --json (make bench)
 
 
 class Fail(Exception):
@@ -164,6 +166,8 @@ def attack_pings():
     need(peak - idle < OPT.rss_slack_mb * 1024,
          'daemon RSS rose by %d MB under the PING attack (idle %d MB)'
          % ((peak - idle) // 1024, idle // 1024))
+    RESULT.update(idle_kb=idle, peak_kb=peak, after_kb=after,
+                  sent_mib=[s >> 20 for s in sent])
     return 'sent %s MiB each; RSS idle %d MB, peak %d MB, after %d MB' % (
         [s >> 20 for s in sent], idle // 1024, peak // 1024, after // 1024)
 
@@ -209,6 +213,7 @@ def attack_readers():
          'daemon RSS rose by %d MB with %d readers that do not read (idle '
          '%d MB, bound %d MB)' % ((peak - idle) // 1024, n, idle // 1024,
                                   OPT.readers_mb))
+    RESULT.update(idle_kb=idle, peak_kb=peak, after_kb=after, readers=n)
     return '%d readers; RSS idle %d MB, peak %d MB, after %d MB' % (
         n, idle // 1024, peak // 1024, after // 1024)
 
@@ -287,6 +292,7 @@ def main():
                     'KiB, plus one 64x64 float tile; plus the slack)')
     ap.add_argument('--settle', type=int, default=30)
     ap.add_argument('--legit-timeout', type=int, default=120)
+    ap.add_argument('--json', help='write the figures to this file')
     OPT = ap.parse_args()
     if not OPT.readers_mb:
         OPT.readers_mb = (OPT.readers * 512 + 1023) // 1024 + OPT.rss_slack_mb
@@ -298,6 +304,9 @@ def main():
         print('FAIL: bounds.py %s: %s' % (OPT.attack, e))
         return 1
     print('bounds.py %s: ok (%s)' % (OPT.attack, note))
+    if OPT.json:
+        with open(OPT.json, 'w') as f:
+            json.dump(RESULT, f)
     return 0
 
 

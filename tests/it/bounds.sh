@@ -99,9 +99,17 @@ check "16384x16384 in float is refused (exit 69)" test $? -eq 69
 check "... by max_job_output, 4096 MiB" grep -q \
     'float image is 4096 MiB uncompressed.*at most 2048 MiB per job (max_job_output)' "$T_TMP/w2.err"
 hold_queue
-check "the same in half floats, 2048 MiB, fits (detached)" \
-    "$TESSERA" -q submit scenes/tiny.json --width 16384 --height 16384 --spp 1 --detach
+_rss0=$(awk '/^VmRSS/ { print $2 }' "/proc/$D_PID/status")
+check "the same in half floats, 2048 MiB, in 8-pixel tiles, fits (detached)" \
+    "$TESSERA" -q submit scenes/tiny.json --width 16384 --height 16384 --spp 1 \
+    --tile 8 --detach
 BIG=$(cat "$T_TMP/out")
+check "it is queued (the queue is held)" sh -c \
+    "'$TESSERA' --json status $BIG | grep -q '\"state\":\"queued\"'"
+_rss1=$(awk '/^VmRSS/ { print $2 }' "/proc/$D_PID/status")
+# its 4194304 tiles would take 68 MiB of index if a queued job kept one
+check "a queued job of 4194304 tiles costs the daemon < 8 MiB ($(( (_rss1 - _rss0) / 1024 )) MiB)" \
+    test $((_rss1 - _rss0)) -lt 8192
 check "cancel it" "$TESSERA" -q cancel "$BIG"
 release_queue
 # about 5e8 camera rays on one thread: far more than the one second allowed
