@@ -213,3 +213,32 @@ void jsonloc_linecol(const char *text, const char *pos, int *line, int *col)
         }
     }
 }
+
+size_t jsonloc_count_values(const char *text, size_t len, size_t stop)
+{
+    size_t n = 0;
+    const char *s = text, *e = text + len;
+    while (s < e && n <= stop) {
+        char c = *s;
+        if (c == '"') {                 /* a string or a key */
+            n++;
+            for (s++; s < e && *s != '"'; s++)
+                if (*s == '\\' && s + 1 < e)
+                    s++;
+            s++;
+        } else if (c == '[' || c == '{') {
+            n++;
+            s++;
+        } else if (c == '-' || (c >= '0' && c <= '9') || c == 't' || c == 'f' ||
+                   c == 'n') {
+            n++;                        /* a number or a literal, to its end */
+            while (s < e && *s != ',' && *s != ']' && *s != '}' && *s != ':' &&
+                   *s != ' ' && *s != '\n' && *s != '\t' && *s != '\r' &&
+                   *s != '"' && *s != '[' && *s != '{')
+                s++;
+        } else {
+            s++;
+        }
+    }
+    return n;
+}

@@ -24,6 +24,12 @@ const char *jsonloc_skip_space(const char *s, const char *e);
 const char *jsonloc_find(const char *text, size_t len,
                          const jsonloc_step *path, int depth, int at_key);
 
+/* JSON values in text[0..len) (numbers, strings, object keys, literals,
+ * arrays, objects), counted without parsing, stopping once more than stop
+ * are seen: the tree a parser would build is about this many nodes. Text
+ * that is not JSON is counted all the same (the parser refuses it). */
+size_t jsonloc_count_values(const char *text, size_t len, size_t stop);
+
 /* 1-based line and column of pos in text, in characters as jansson
  * counts them (UTF-8 continuation bytes do not count). */
 void jsonloc_linecol(const char *text, const char *pos, int *line, int *col);

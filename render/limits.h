@@ -12,6 +12,13 @@
  * in binary attachments. */
 #define RT_MAX_SCENE_BYTES      (64u * 1024u * 1024u)
 
+/* Values in the scene JSON (numbers, strings, keys, arrays, objects),
+ * counted in the text before it is parsed: each becomes a node of ~40-70
+ * bytes in the parser's tree, so 64 MiB of inline numbers would take 2 GiB
+ * to check. 2M values (~100 MiB) hold ~300k inline triangles; larger meshes
+ * belong in binary mesh files. */
+#define RT_MAX_JSON_VALUES      (2u * 1000u * 1000u)
+
 /* One binary mesh attachment: 16M triangles with normals is ~600 MiB of
  * float data; 1 GiB leaves room and still fits a lab host's memory. */
 #define RT_MAX_MESH_BYTES       (1024ull * 1024u * 1024u)

@@ -1368,6 +1368,13 @@ int scene_parse(const char *json, size_t len, const char *name,
                  "got an empty file", p.name);
         goto fail;
     }
+    if (jsonloc_count_values(json, len, RT_MAX_JSON_VALUES) > RT_MAX_JSON_VALUES) {
+        snprintf(err->msg, sizeof err->msg, "%s: more than %u JSON values "
+                 "(numbers, strings, arrays, objects); put large meshes in "
+                 "binary mesh files (a mesh's \"file\", see scenes/README.md; "
+                 "mkmesh writes them)", p.name, RT_MAX_JSON_VALUES);
+        goto fail;
+    }
     root = json_loadb(json, len, JSON_REJECT_DUPLICATES | JSON_DECODE_ANY, &je);
     if (!root) {
         snprintf(err->msg, sizeof err->msg, "%s:%d:%d: invalid JSON: %s",

@@ -10,6 +10,7 @@ gone. It prints "bounds.py NAME: ok (...)" or "FAIL: ..." and exits 0 or 1.
 
     pings      connections that send PINGs and never read the PONGs
     readers    connections that ATTACH to a large job and never read
+    intake     four 62 MB scenes of 30M inline numbers at once
     reserve    strangers fill the connection table; a job's owner still
                gets in (needs a daemon with max_connections 8,
                max_connections_per_owner 4, connection_reserve 2)
@@ -218,6 +219,50 @@ def attack_readers():
         n, idle // 1024, peak // 1024, after // 1024)
 
 
+# ----------------------------------------------------------------- intake
+
+def attack_intake():
+    """Four 62 MB scenes of 30M inline numbers submitted at once: each is
+    refused (more JSON values than a scene may hold, said before parsing),
+    a legitimate job goes through beside them, and the daemon's memory
+    stays near its idle value (a parser tree of 30M numbers is 2 GB)."""
+    path = os.path.join(OPT.tmp, 'numbers.json')
+    with open(path, 'w') as f:
+        f.write('{"tessera": 1, "render": {"width": 64, "height": 48}, '
+                '"camera": {"position": [0, -5, 2], "look_at": [0, 0, 0]}, '
+                '"objects": [{"type": "mesh", "triangles": [], "vertices": [')
+        chunk = ','.join(['0'] * 100000)
+        for k in range(300):
+            f.write((',' if k else '') + chunk)
+        f.write(']}]}\n')
+    need(56 << 20 < os.path.getsize(path) <= 64 << 20,
+         'the scene is not the 57-64 MiB meant')
+    idle = rss_kb(OPT.pid)
+    cmd = [OPT.tessera, '--server', OPT.server, 'submit', path, '-o',
+           os.path.join(OPT.tmp, 'numbers.exr')]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE) for _ in range(4)]
+    peak = idle
+    while any(p.poll() is None for p in procs):
+        peak = max(peak, rss_kb(OPT.pid))
+        time.sleep(0.02)
+    tiny_job('a job beside four huge scenes')
+    for k, p in enumerate(procs):
+        err = p.stderr.read().decode(errors='replace')
+        need(p.returncode == 65, 'huge scene %d: exit %d, not 65: %s'
+             % (k + 1, p.returncode, err.strip()))
+        need('more than 2000000 JSON values' in err and 'binary mesh' in err,
+             'huge scene %d: the refusal does not say why: %s' % (k + 1, err))
+    os.unlink(path)
+    after = wait_rss_back(idle, 'intake')
+    need(peak - idle < OPT.intake_mb * 1024,
+         'daemon RSS rose by %d MB checking four 62 MB scenes (bound %d MB)'
+         % ((peak - idle) // 1024, OPT.intake_mb))
+    RESULT.update(idle_kb=idle, peak_kb=peak, after_kb=after)
+    return 'RSS idle %d MB, peak %d MB, after %d MB' % (
+        idle // 1024, peak // 1024, after // 1024)
+
+
 # ---------------------------------------------------------------- reserve
 
 def admitted(c, what):
@@ -277,7 +322,8 @@ def attack_reserve():
 def main():
     global OPT
     ap = argparse.ArgumentParser()
-    ap.add_argument('attack', choices=['pings', 'readers', 'reserve'])
+    ap.add_argument('attack', choices=['pings', 'readers', 'reserve',
+                                       'intake'])
     ap.add_argument('--server', required=True)
     ap.add_argument('--pid', type=int, required=True)
     ap.add_argument('--tessera', required=True)
@@ -290,6 +336,9 @@ def main():
                     '(default: each holds an output buffer of at most 512 KiB, '
                     'the power of two above the stream low-water mark, 256 '
                     'KiB, plus one 64x64 float tile; plus the slack)')
+    ap.add_argument('--intake-mb', type=int, default=128,
+                    help='bound on the RSS rise while the huge scenes are '
+                    'checked (the upload file is mapped: 62 MB of it)')
     ap.add_argument('--settle', type=int, default=30)
     ap.add_argument('--legit-timeout', type=int, default=120)
     ap.add_argument('--json', help='write the figures to this file')
@@ -297,7 +346,7 @@ def main():
     if not OPT.readers_mb:
         OPT.readers_mb = (OPT.readers * 512 + 1023) // 1024 + OPT.rss_slack_mb
     fn = {'pings': attack_pings, 'readers': attack_readers,
-          'reserve': attack_reserve}[OPT.attack]
+          'reserve': attack_reserve, 'intake': attack_intake}[OPT.attack]
     try:
         note = fn()
     except (Fail, OSError, pc.ProtocolError, pc.ServerError) as e:

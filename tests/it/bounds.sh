@@ -137,6 +137,7 @@ TESSERA_SERVER=$D_ADDR; export TESSERA_SERVER
 check "warm-up job" "$TESSERA" -q submit scenes/tiny.json -o "$T_TMP/w.exr"
 check "4 connections that PING and never read (bounds.py pings)" bounds_py pings
 check "200 readers of a 256 MiB job that never read (bounds.py readers)" bounds_py readers
+check "four 62 MB scenes of 30M inline numbers at once (bounds.py intake)" bounds_py intake
 stop_daemon
 
 finish bounds

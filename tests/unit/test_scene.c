@@ -16,6 +16,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "render/jsonloc.h"
 #include "render/limits.h"
 #include "render/meshfile.h"
 #include "render/scene.h"
@@ -769,6 +770,50 @@ static char *repeat_scene(const char *pre, const char *item, const char *post,
     return b;
 }
 
+/* A scene whose only values are the frame around an inline mesh of nv
+ * zero vertex coordinates: { "tessera" 1 "camera" { "position" [ 0 -10 0 ]
+ * "look_at" [ 0 0 0 ] } "objects" [ { "type" "mesh" "vertices" [ ... ]
+ * "triangles" [ ] } ] } is 24 values besides them. */
+static char *inline_mesh_scene(size_t nv)
+{
+    char *js = malloc(nv * 2 + 256);
+    char *p = js + sprintf(js, "{\"tessera\": 1, " CAM ", \"objects\": "
+                           "[{\"type\": \"mesh\", \"vertices\": [");
+    for (size_t i = 0; i < nv; i++) {
+        *p++ = i ? ',' : '0';
+        if (i)
+            *p++ = '0';
+    }
+    strcpy(p, "], \"triangles\": []}]}");
+    return js;
+}
+
+TEST(test_json_value_limit)
+{
+    /* counted by hand: { "a" [ 1 -2.5e3 "x,y" ] "b" { "c" true "d" null } } */
+    const char *t = "{\"a\": [1, -2.5e3, \"x,y\"], \"b\": {\"c\": true, "
+                    "\"d\": null}}";
+    CHECK(jsonloc_count_values(t, strlen(t), 100) == 12);
+    CHECK(jsonloc_count_values(t, strlen(t), 5) == 6);   /* stops past 5 */
+    const char *esc = "[\"a\\\"b[{\", 7]";           /* ["a\"b[{", 7] */
+    CHECK(jsonloc_count_values(esc, strlen(esc), 100) == 3);
+
+    /* 24 + 1999974 = 1999998 values: within the limit, and a valid mesh */
+    char *js = inline_mesh_scene(1999974);
+    rt_desc d;
+    rt_error e;
+    int rc = parse(js, &d, &e);
+    CHECK(rc == 0);
+    if (rc == 0)
+        scene_desc_free(&d);
+    free(js);
+    /* 24 + 1999977 = 2000001: refused before parsing, pointing to files */
+    js = inline_mesh_scene(1999977);
+    expect_fail(js, NULL, "t.json: more than 2000000 JSON values");
+    expect_fail(js, NULL, "binary mesh files");
+    free(js);
+}
+
 TEST(test_counts_over_limits)
 {
     char *js, *big;
@@ -1013,6 +1058,7 @@ int main(int argc, char **argv)
     RUN(test_binary_mesh_large);
     RUN(test_scene_wide_limit);
     RUN(test_counts_over_limits);
+    RUN(test_json_value_limit);
     RUN(test_overrides);
     RUN(test_error_positions);
     RUN(test_no_crash_on_damage);
