@@ -566,7 +566,7 @@ class Bench:
                 self.failures.append('bounds: the %d-tile job was refused: %s'
                                      % (tiles, out))
             p.send_signal(signal.SIGUSR2)
-            for attack in ('pings', 'readers'):
+            for attack in ('pings', 'readers', 'intake'):
                 self.log('bounds: daemon memory under the %s attack' % attack)
                 js = os.path.join(d, attack + '.json')
                 cmd = [sys.executable, os.path.join(ROOT, 'tests', 'it',
@@ -725,7 +725,7 @@ class Bench:
                      lambda v: v <= TARGETS['ping_streaming_s'],
                      lambda v: '%.2f ms' % (1000 * v)))
         back = [bd[k]['after_kb'] - bd[k]['idle_kb'] for k in
-                ('pings', 'readers') if k in bd]
+                ('pings', 'readers', 'intake') if k in bd]
         rows.append(('daemon RSS back within 32 MiB of idle after each '
                      'attack (worst)', max(back) if back else None,
                      lambda v: v <= TARGETS['attack_rss_kb'],
@@ -1114,7 +1114,9 @@ def report(res):
         for k, what in (('pings', '4 connections that send PINGs and never '
                          'read'),
                         ('readers', '%s connections that ATTACH to a 256 MiB '
-                         'job and never read')):
+                         'job and never read'),
+                        ('intake', 'four 62 MB scenes of 30M inline numbers '
+                         'at once')):
             r = bd.get(k)
             if r:
                 L.append(row(what % r.get('readers') if '%s' in what else what,
