@@ -104,7 +104,8 @@ static void print_status(const proto_job_info *j)
     printf("  finished:   %s\n", t);
     fmt_duration(t, sizeof t, (int64_t)j->elapsed_ms);
     printf("  rendering:  %s\n", t);
-    if (j->state == PROTO_JOB_QUEUED || j->state == PROTO_JOB_RUNNING) {
+    if (j->state == PROTO_JOB_QUEUED || j->state == PROTO_JOB_RUNNING ||
+        j->state == PROTO_JOB_BLOCKED) {
         fmt_duration(t, sizeof t, j->eta_ms);
         printf("  remaining:  %s%s\n", t, j->eta_ms >= 0 ? " (estimate)" : "");
     }

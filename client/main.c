@@ -48,7 +48,8 @@ static const command commands[NCMDS] = {
     [C_LIST] = {"list", 0, cmd_jobs_list, "[--state S]", "list the jobs",
         "Columns: id, state, priority, progress, size, spp, label (or scene),\n"
         "submitted. --state takes a comma-separated list of queued, running,\n"
-        "done, failed, cancelled, active (queued,running), finished\n"
+        "blocked (waiting for the server's disk or memory), done, failed,\n"
+        "cancelled, active (queued,running,blocked), finished\n"
         "(done,failed,cancelled) or all.\n"},
     [C_WAIT] = {"wait", 1, cmd_wait, "JOB",
         "wait for a job to end (exit status: how)", ""},
@@ -257,7 +258,9 @@ static int parse_states(const char *s, uint32_t *mask)
         {"queued", 1u << PROTO_JOB_QUEUED}, {"running", 1u << PROTO_JOB_RUNNING},
         {"done", 1u << PROTO_JOB_DONE}, {"failed", 1u << PROTO_JOB_FAILED},
         {"cancelled", 1u << PROTO_JOB_CANCELLED},
-        {"active", 1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING},
+        {"blocked", 1u << PROTO_JOB_BLOCKED},
+        {"active", 1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING |
+                   1u << PROTO_JOB_BLOCKED},
         {"finished", 1u << PROTO_JOB_DONE | 1u << PROTO_JOB_FAILED |
                      1u << PROTO_JOB_CANCELLED},
         {"all", 0},
@@ -334,7 +337,8 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_STATE:
         if (parse_states(arg, &o->state_mask) < 0)
             return usage_error("%s: unknown state in '%s' (queued, running, "
-                               "done, failed, cancelled, active, finished, all)",
+                               "blocked, done, failed, cancelled, active, "
+                               "finished, all)",
                                flag, arg);
         break;
     }

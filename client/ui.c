@@ -196,6 +196,11 @@ static void draw(void)
     if (P.have && P.last.state == PROTO_JOB_QUEUED && done == 0) {
         snprintf(line, sizeof line, "job %llu: queued, position %u",
                  (unsigned long long)P.job, (unsigned)P.last.queue_pos);
+    } else if (P.have && P.last.state == PROTO_JOB_BLOCKED) {
+        /* waiting for the server's disk or memory: status says which */
+        snprintf(line, sizeof line, "job %llu: blocked at %u/%u tiles "
+                 "(`tessera status %llu` says why)", (unsigned long long)P.job,
+                 (unsigned)done, (unsigned)total, (unsigned long long)P.job);
     } else {
         double frac = total ? (double)done / total : 0.0;
         if (frac > 1.0)

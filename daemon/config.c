@@ -46,6 +46,8 @@ static const key keys[] = {
      "/run/tesserad/tesserad.sock", "PATH", "Unix socket for local users (\"\" for none)"},
     {"spool", K_STR, OFF(spool), SZ(spool), 0, 0, "/var/lib/tesserad",
      "DIR", "where accepted jobs and their tiles are kept"},
+    {"spool_min_free", K_INT, OFF(spool_min_free_mib), 0, 0, 1 << 20, "64",
+     "MIB", "disk the spool keeps free: jobs that would need it are refused"},
     {"threads", K_INT, OFF(threads), 0, 0, 1024, "0",
      "N", "render worker threads (0: one per core)"},
     {"retention", K_INT, OFF(retention), 0, 0, 365 * 86400, "86400",

@@ -27,6 +27,7 @@ typedef struct config {
     int64_t max_job_samples;    /* width x height x spp of one job */
     int max_job_output_mib;     /* one job's worst-case image */
     int max_job_time;           /* seconds of rendering, 0: no limit */
+    int spool_min_free_mib;     /* the spool's disk keeps this much free */
     int handshake_timeout;      /* seconds */
     int idle_timeout;           /* seconds */
     int log_level;              /* enum log_level */

@@ -160,6 +160,11 @@ void conn_close_fds(const int *fds, uint32_t n)
         close(fds[i]);
 }
 
+uint8_t conn_state_shown(const conn *c, uint8_t state)
+{
+    return state == PROTO_JOB_BLOCKED && c->version < 3 ? PROTO_JOB_QUEUED : state;
+}
+
 /* --- input ------------------------------------------------------------ */
 
 /*

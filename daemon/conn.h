@@ -106,6 +106,10 @@ int conn_count(void);
 int conn_count_owner(const char *owner);
 uint32_t conn_parked_fds(void);         /* passed, not yet claimed, all */
 
+/* A job state as c's protocol version knows it: BLOCKED (version 3) is
+ * QUEUED to versions 1 and 2 (PROTOCOL.md 11). */
+uint8_t conn_state_shown(const conn *c, uint8_t state);
+
 /* Closes n descriptors (passed files nobody took). */
 void conn_close_fds(const int *fds, uint32_t n);
 

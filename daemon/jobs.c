@@ -30,6 +30,8 @@
 #include "exrio/exrio.h"
 #include "render/render.h"
 
+enum { BLOCK_DISK = 1, BLOCK_MEMORY = 2 };
+
 struct job {
     spool_meta m;
     uint32_t ntiles;
@@ -48,6 +50,7 @@ struct job {
     uint64_t run_elapsed_base;  /* m.elapsed_ms when this run began */
     uint32_t run_tiles;         /* tiles rendered in this run */
     uint32_t qpos;              /* scratch for jobs_foreach: queue position */
+    int blocked;                /* BLOCKED: BLOCK_DISK or BLOCK_MEMORY */
     atomic_int abort;           /* cancelled or stopping: drop tiles now */
     pthread_mutex_t meta_lock;  /* orders meta.json writes */
     struct job *next;           /* table, in id order */
@@ -91,9 +94,11 @@ int64_t jobs_now_ms(void)
     return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
+/* Not ended: queued, running, or blocked waiting for a resource. */
 static int active(const job *j)
 {
-    return j->m.state == PROTO_JOB_QUEUED || j->m.state == PROTO_JOB_RUNNING;
+    return j->m.state == PROTO_JOB_QUEUED || j->m.state == PROTO_JOB_RUNNING ||
+           j->m.state == PROTO_JOB_BLOCKED;
 }
 
 /* --- events --------------------------------------------------------- */
@@ -253,6 +258,30 @@ static int over_time(const job *j)
     return ms > (uint64_t)J.cfg.max_job_time_s * 1000;
 }
 
+/* Blocks active job j, which waits for the resource kind (why says which)
+ * and takes no more tiles; the tiles being rendered finish, and its scene
+ * is freed once they have. The caller saves the metadata after unlocking.
+ * Called with J.lock held. */
+static void block(job *j, int kind, const char *why)
+{
+    stop_clock(j);
+    j->m.state = PROTO_JOB_BLOCKED;
+    j->blocked = kind;
+    snprintf(j->m.message, sizeof j->m.message, "%s", why);
+    push_changed(j);
+}
+
+/* Back in the queue after blocking (its turn comes as any queued job's).
+ * Called with J.lock held. */
+static void unblock(job *j)
+{
+    j->m.state = PROTO_JOB_QUEUED;
+    j->blocked = 0;
+    j->m.message[0] = '\0';
+    push_changed(j);
+    pthread_cond_broadcast(&J.work);
+}
+
 /* Called with J.lock held: moves j to a final state. The caller saves the
  * metadata after unlocking. */
 static void finish(job *j, uint8_t state, const char *msg)
@@ -291,7 +320,8 @@ static int recover_isa(spool_meta *m, char *err, size_t errlen)
     const char *isa = rt_device_isa();
     if (!strcmp(m->isa, isa))
         return 0;
-    if (m->state == PROTO_JOB_QUEUED || m->state == PROTO_JOB_RUNNING) {
+    if (m->state == PROTO_JOB_QUEUED || m->state == PROTO_JOB_RUNNING ||
+        m->state == PROTO_JOB_BLOCKED) {
         if (m->isa[0]) {
             if (spool_tiles_discard(J.sp, m->id, err, errlen) < 0)
                 return -1;
@@ -351,8 +381,10 @@ static void recover_one(void *ctx, const spool_meta *sm)
         log_warnx("spool: job %" PRIu64 ": %s; left alone", m->id, err);
         return;
     }
-    if (j->m.state == PROTO_JOB_RUNNING)
+    if (j->m.state == PROTO_JOB_RUNNING || j->m.state == PROTO_JOB_BLOCKED) {
         j->m.state = PROTO_JOB_QUEUED;      /* runs again, missing tiles only */
+        j->m.message[0] = '\0';             /* a blocked one is looked at anew */
+    }
     if (j->m.state == PROTO_JOB_DONE && spool_tiles_count(j->tiles) < j->ntiles &&
         recover_lost_tiles(j) && strcmp(j->m.isa, rt_device_isa()) != 0) {
         /* queued again at another ISA: its other tiles go too, the rule
@@ -409,7 +441,7 @@ static enum work_kind pick(job **out, uint32_t *tile)
         return WORK_NONE;
     }
     for (job *j = J.head; j; j = j->next) {
-        if (!active(j))
+        if (!active(j) || j->m.state == PROTO_JOB_BLOCKED)
             continue;
         if (J.draining && j->m.state == PROTO_JOB_QUEUED && !j->scene)
             continue;   /* draining: nothing new starts */
@@ -664,7 +696,16 @@ static void *worker_main(void *arg)
         j->ninflight--;
         J.busy--;
         int save = 0, done = 0;
-        if (rc < 0 && active(j)) {
+        if (rc == SPOOL_FULL && active(j)) {
+            /* not the job's fault: it waits for room, this tile again */
+            if (j->m.state != PROTO_JOB_BLOCKED) {
+                log_warnx("job %" PRIu64 " blocked: tile (%d,%d): %s", j->m.id,
+                          tx, ty, err);
+                block(j, BLOCK_DISK, "the spool's disk is full (No space left "
+                      "on device); the job goes on when there is room again");
+                save = 1;
+            }
+        } else if (rc < 0 && active(j)) {
             log_warnx("job %" PRIu64 " failed: tile (%d,%d): %s", j->m.id, tx, ty, err);
             finish(j, PROTO_JOB_FAILED, err);
             save = 1;
@@ -681,8 +722,9 @@ static void *worker_main(void *arg)
             push_changed(j);
         }
         rt_scene *drop = NULL;
-        if (!active(j) && j->ninflight == 0 && j->scene)
-            drop = take_scene(j);
+        if ((!active(j) || j->m.state == PROTO_JOB_BLOCKED) && j->ninflight == 0 &&
+            j->scene)
+            drop = take_scene(j);   /* ended, or waits: its memory goes */
         int park = save && !active(j) && j->ninflight == 0;
         if (save || drop) {
             pthread_mutex_unlock(&J.lock);
@@ -715,6 +757,8 @@ void jobs_submission_free(jobs_submission *s)
 {
     if (!s)
         return;
+    if (s->reserved)
+        spool_release_upload(J.sp, s->reserved);
     for (uint32_t i = 0; i < s->nfiles; i++)
         close(s->files[i]);
     free(s);
@@ -988,6 +1032,16 @@ static void intake_one(jobs_submission *s)
         reject(s, PROTO_E_LIMIT, err);
         return;
     }
+    /* the upload is on disk now: its promise becomes the image's */
+    spool_release_upload(J.sp, s->reserved);
+    s->reserved = 0;
+    uint32_t ntiles = (uint32_t)(exrio_tiles_x(&m->info) * exrio_tiles_y(&m->info));
+    if (jobs_disk_room(spool_tiles_worst(ntiles, exrio_worst_bytes(&m->info)),
+                       err, sizeof err) < 0) {
+        rt_scene_free(built);
+        reject(s, PROTO_E_BUSY, err);
+        return;
+    }
     m->id = spool_next_id(J.sp, err, sizeof err);
     if (!m->id) {
         rt_scene_free(built);
@@ -1087,6 +1141,64 @@ uint64_t jobs_find_token(const char *owner, uint64_t token)
             id = j->m.id;
     pthread_mutex_unlock(&J.lock);
     return id;
+}
+
+/* The bytes job j may still add to its tile log. Called with J.lock. */
+static uint64_t disk_left(job *j)
+{
+    uint64_t worst = spool_tiles_worst(j->ntiles, exrio_worst_bytes(&j->m.info));
+    uint64_t have = spool_tiles_bytes(j->tiles);
+    return worst > have ? worst - have : 0;
+}
+
+/* Bytes promised to the active jobs but one (NULL: all). With J.lock. */
+static uint64_t disk_promised(const job *but)
+{
+    uint64_t n = 0;
+    for (job *j = J.head; j; j = j->next)
+        if (active(j) && j != but)
+            n += disk_left(j);
+    return n;
+}
+
+static int room_for(uint64_t need, uint64_t promised, char *err, size_t errlen)
+{
+    uint64_t free_b = spool_free_bytes(J.sp);
+    if (free_b == UINT64_MAX)
+        return 0;
+    promised += spool_upload_reserved(J.sp) + J.cfg.spool_min_free;
+    if (free_b >= promised && free_b - promised >= need)
+        return 0;
+    if (err)
+        snprintf(err, errlen, "the spool has no room for it now: %" PRIu64 " MiB "
+                 "free, %" PRIu64 " MiB of it promised to accepted jobs and "
+                 "uploads (or kept free), %" PRIu64 " MiB needed; try again "
+                 "when jobs have finished or expired", free_b >> 20,
+                 promised >> 20, (need + (1u << 20) - 1) >> 20);
+    return -1;
+}
+
+int jobs_disk_room(uint64_t need, char *err, size_t errlen)
+{
+    pthread_mutex_lock(&J.lock);
+    uint64_t promised = disk_promised(NULL);
+    pthread_mutex_unlock(&J.lock);
+    return room_for(need, promised, err, errlen);
+}
+
+/* Disk-blocked jobs go on when the disk has room for what each may still
+ * write (and what the others were promised). */
+static void unblock_disk(void)
+{
+    pthread_mutex_lock(&J.lock);
+    for (job *j = J.head; j; j = j->next)
+        if (j->m.state == PROTO_JOB_BLOCKED && j->blocked == BLOCK_DISK &&
+            room_for(disk_left(j), disk_promised(j), NULL, 0) == 0) {
+            log_info("job %" PRIu64 ": the spool has room again; it goes on",
+                     j->m.id);
+            unblock(j);
+        }
+    pthread_mutex_unlock(&J.lock);
 }
 
 int jobs_owner_has_job(const char *owner)
@@ -1494,6 +1606,7 @@ int jobs_expire(int64_t now_ms)
 {
     int n = 0;
     fail_overtime();
+    unblock_disk();
     pthread_mutex_lock(&J.lock);
     int64_t keep_ms = (int64_t)J.cfg.retention_s * 1000;
     for (job **p = &J.head; *p;) {
@@ -1530,6 +1643,7 @@ void jobs_counts_get(jobs_counts *c)
     for (job *j = J.head; j; j = j->next) {
         switch (j->m.state) {
         case PROTO_JOB_QUEUED: c->queued++; break;
+        case PROTO_JOB_BLOCKED: c->queued++; c->blocked++; break;
         case PROTO_JOB_RUNNING: c->running++; break;
         case PROTO_JOB_DONE: c->done++; break;
         case PROTO_JOB_FAILED: c->failed++; break;

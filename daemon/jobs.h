@@ -40,9 +40,11 @@ typedef struct jobs_submission {
      * which intake copies into the upload after the scene JSON */
     uint32_t nfiles;
     int files[PROTO_MAX_ATTACHMENTS];
+    uint64_t reserved;          /* disk promised to the upload (spool) */
 } jobs_submission;
 
-/* Frees s and closes the files it holds (not its upload file). */
+/* Frees s, closes the files it holds (not its upload file) and gives back
+ * the disk reserved for its upload. */
 void jobs_submission_free(jobs_submission *s);
 
 enum jobs_event_kind {
@@ -70,6 +72,7 @@ typedef struct jobs_config {
     int64_t max_job_samples;    /* width x height x spp */
     uint64_t max_job_output;    /* bytes of the worst-case image */
     int max_job_time_s;         /* rendering, 0: no limit */
+    uint64_t spool_min_free;    /* bytes the spool's disk keeps free */
 } jobs_config;
 
 /* Recovers the spool (every job in it comes back: finished ones stay
@@ -93,6 +96,12 @@ void jobs_reconfigure(const jobs_config *cfg);
  * whether the owner may queue another job (0) or not (-1, err set). */
 uint64_t jobs_find_token(const char *owner, uint64_t token);
 int jobs_may_queue(const char *owner, proto_err *err);
+
+/* Whether the spool's disk has room for need more bytes beside what
+ * accepted jobs may still write (each its worst-case image, less what its
+ * tile log holds), what uploads in progress were promised and the
+ * spool_min_free kept: 0, or -1 with err saying how much is missing. */
+int jobs_disk_room(uint64_t need, char *err, size_t errlen);
 
 /* Whether owner has a job on the daemon, in any state (the connection
  * reserve is for them). */
@@ -149,6 +158,7 @@ void jobs_set_draining(int on);
 /* Counters for status displays, one consistent snapshot. */
 typedef struct jobs_counts {
     uint32_t queued, running, done, failed, cancelled;
+    uint32_t blocked;           /* of queued: waiting for disk or memory */
     uint32_t workers, busy;
     uint64_t tiles_rendered;    /* by this process */
     uint64_t rays;              /* traced by this process */

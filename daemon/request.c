@@ -34,6 +34,7 @@ typedef struct list_ctx {
     proto_job_info *jobs;
     jobs_snapshot *snaps;
     uint32_t n;
+    const conn *c;              /* whose version the states are shown in */
 } list_ctx;
 
 static void list_one(void *ctx, const jobs_snapshot *s)
@@ -45,20 +46,24 @@ static void list_one(void *ctx, const jobs_snapshot *s)
     l->jobs[l->n].label = proto_str_from(l->snaps[l->n].label);
     l->jobs[l->n].scene_name = proto_str_from(l->snaps[l->n].scene_name);
     l->jobs[l->n].message = proto_str_from(l->snaps[l->n].message);
+    l->jobs[l->n].state = conn_state_shown(l->c, s->info.state);
     l->n++;
 }
 
 static void on_list(conn *c, const proto_msg *m)
 {
     uint32_t cap = PROTO_MAX_LIST_JOBS;
-    list_ctx l = {calloc(cap, sizeof *l.jobs), calloc(cap, sizeof *l.snaps), 0};
+    list_ctx l = {calloc(cap, sizeof *l.jobs), calloc(cap, sizeof *l.snaps), 0, c};
     if (!l.jobs || !l.snaps) {
         free(l.jobs);
         free(l.snaps);
         conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
         return;
     }
-    uint32_t total = jobs_foreach(m->u.list.state_mask, cap, list_one, &l);
+    uint32_t mask = m->u.list.state_mask;
+    if (c->version < 3 && (mask & (1u << PROTO_JOB_QUEUED)))
+        mask |= 1u << PROTO_JOB_BLOCKED;    /* what it sees as queued */
+    uint32_t total = jobs_foreach(mask, cap, list_one, &l);
     proto_msg r = {.type = PROTO_LIST_REPLY, .tag = m->tag};
     r.u.list_reply.total = total;
     r.u.list_reply.count = l.n;
@@ -107,6 +112,7 @@ static void on_request(conn *c, const proto_msg *m)
             r.type = PROTO_STATUS_REPLY;
             r.tag = m->tag;
             r.u.status = snap->info;
+            r.u.status.state = conn_state_shown(c, snap->info.state);
             conn_send(c, &r);
         }
         free(snap);
@@ -143,7 +149,7 @@ static void on_request(conn *c, const proto_msg *m)
         r.type = PROTO_OK;
         r.tag = m->tag;
         r.u.ok.job_id = id;
-        r.u.ok.state = state;
+        r.u.ok.state = conn_state_shown(c, state);
         conn_send(c, &r);
         return;
     }

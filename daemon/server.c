@@ -414,6 +414,7 @@ static jobs_config jobs_cfg_of(const config *c)
     jc.max_job_samples = c->max_job_samples;
     jc.max_job_output = (uint64_t)c->max_job_output_mib << 20;
     jc.max_job_time_s = c->max_job_time;
+    jc.spool_min_free = (uint64_t)c->spool_min_free_mib << 20;
     return jc;
 }
 

@@ -23,6 +23,7 @@
 #include <string.h>
 #include <sys/file.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <unistd.h>
 #include <zlib.h>
 
@@ -57,6 +58,7 @@ struct spool {
     unsigned upload_seq, pool_seq;
     unsigned npool;
     struct { unsigned seq; uint64_t size; } pool[POOL_FILES];
+    uint64_t upload_reserved;       /* bytes promised to uploads (pool_lock) */
     /* Tile logs of ended jobs hold no descriptor (spool_tiles_park); the
      * few being read now share this cache of read-only ones, the least
      * recently used closed first. */
@@ -443,6 +445,36 @@ int spool_upload_create(spool *sp, uint64_t size, char *path, size_t len,
     return fd;
 }
 
+uint64_t spool_free_bytes(spool *sp)
+{
+    struct statvfs vs;
+    if (statvfs(sp->dir, &vs) < 0)
+        return UINT64_MAX;          /* cannot tell: the writes will */
+    return (uint64_t)vs.f_bavail * (uint64_t)vs.f_frsize;
+}
+
+void spool_reserve_upload(spool *sp, uint64_t bytes)
+{
+    pthread_mutex_lock(&sp->pool_lock);
+    sp->upload_reserved += bytes;
+    pthread_mutex_unlock(&sp->pool_lock);
+}
+
+void spool_release_upload(spool *sp, uint64_t bytes)
+{
+    pthread_mutex_lock(&sp->pool_lock);
+    sp->upload_reserved -= bytes < sp->upload_reserved ? bytes : sp->upload_reserved;
+    pthread_mutex_unlock(&sp->pool_lock);
+}
+
+uint64_t spool_upload_reserved(spool *sp)
+{
+    pthread_mutex_lock(&sp->pool_lock);
+    uint64_t n = sp->upload_reserved;
+    pthread_mutex_unlock(&sp->pool_lock);
+    return n;
+}
+
 int spool_upload_end(int fd, uint64_t size)
 {
     int rc = ftruncate(fd, (off_t)size);
@@ -521,7 +553,7 @@ static char *meta_json(const spool_meta *m)
 
 static int state_from_name(const char *s)
 {
-    for (int st = PROTO_JOB_QUEUED; st <= PROTO_JOB_CANCELLED; st++)
+    for (int st = PROTO_JOB_QUEUED; st <= PROTO_JOB_STATE_MAX; st++)
         if (!strcmp(s, proto_state_name((uint8_t)st)))
             return st;
     return -1;
@@ -885,6 +917,19 @@ uint32_t spool_tiles_count(spool_tiles *t)
     return n;
 }
 
+uint64_t spool_tiles_bytes(spool_tiles *t)
+{
+    pthread_mutex_lock(&t->lock);
+    uint64_t n = t->end;
+    pthread_mutex_unlock(&t->lock);
+    return n;
+}
+
+uint64_t spool_tiles_worst(uint32_t ntiles, uint64_t image_bytes)
+{
+    return image_bytes + (uint64_t)ntiles * TILE_HDR;
+}
+
 int spool_tiles_nth(spool_tiles *t, uint32_t k, uint32_t *tile)
 {
     pthread_mutex_lock(&t->lock);
@@ -954,12 +999,14 @@ int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,
             if (w < 0 && errno == EINTR)
                 continue;
             if (w <= 0) {
-                snprintf(err, errlen, "tile log: %s", strerror(errno));
+                int full = w < 0 && (errno == ENOSPC || errno == EDQUOT);
+                snprintf(err, errlen, "tile log: %s", w < 0 ? strerror(errno) :
+                         "nothing written");
                 /* drop the partial record so the next append replaces it */
                 if (ftruncate(t->fd, (off_t)at) < 0)
                     log_warn("tile log: truncate");
                 pthread_mutex_unlock(&t->lock);
-                return -1;
+                return full ? SPOOL_FULL : -1;
             }
             p += w;
             n -= (size_t)w;

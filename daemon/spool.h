@@ -72,6 +72,15 @@ uint64_t spool_next_id(spool *sp, char *err, size_t errlen);
 int spool_upload_create(spool *sp, uint64_t size, char *path, size_t len,
                         char *err, size_t errlen);
 
+/* Disk room: free bytes on the spool's file system (for an unprivileged
+ * writer; UINT64_MAX if it cannot be told), and the bytes promised to
+ * uploads in progress (reserved when READY is sent, released when intake
+ * is done with the submission). */
+uint64_t spool_free_bytes(spool *sp);
+void spool_reserve_upload(spool *sp, uint64_t bytes);
+void spool_release_upload(spool *sp, uint64_t bytes);
+uint64_t spool_upload_reserved(spool *sp);
+
 /* Cuts the upload file to the size bytes written and closes fd. 0, or -1
  * with errno set. */
 int spool_upload_end(int fd, uint64_t size);
@@ -136,8 +145,18 @@ int spool_tiles_has(spool_tiles *t, uint32_t i);
  * keeps k finds each new tile in O(1). */
 int spool_tiles_nth(spool_tiles *t, uint32_t k, uint32_t *tile);
 
+/* Bytes in the log now, and the most a log of ntiles tiles whose image
+ * takes image_bytes at worst (exrio_worst_bytes) can grow to. */
+uint64_t spool_tiles_bytes(spool_tiles *t);
+uint64_t spool_tiles_worst(uint32_t ntiles, uint64_t image_bytes);
+
+/* spool_tiles_append's answer when the disk (or the quota) is full: the
+ * tile is not in the log, and may be appended again once there is room. */
+#define SPOOL_FULL  (-2)
+
 /* Appends tile i's chunk (len bytes) with the rays it took. A tile already
- * present is left as it is (returns 0). -1 on an I/O error. */
+ * present is left as it is (returns 0). SPOOL_FULL when the disk is full,
+ * -1 on another I/O error. */
 int spool_tiles_append(spool_tiles *t, uint32_t i, uint64_t rays,
                        const uint8_t *chunk, uint32_t len, char *err,
                        size_t errlen);

@@ -92,7 +92,8 @@ int stream_open(conn *c, uint32_t tag, uint64_t id, uint32_t flags,
     return 0;
 }
 
-static void fill_progress(proto_msg *m, uint32_t tag, const jobs_snapshot *snap)
+static void fill_progress(const conn *c, proto_msg *m, uint32_t tag,
+                          const jobs_snapshot *snap)
 {
     memset(m, 0, sizeof *m);
     m->type = PROTO_PROGRESS;
@@ -105,7 +106,7 @@ static void fill_progress(proto_msg *m, uint32_t tag, const jobs_snapshot *snap)
     p->elapsed_ms = snap->info.elapsed_ms;
     p->eta_ms = snap->info.eta_ms;
     p->queue_pos = snap->info.queue_pos;
-    p->state = snap->info.state;
+    p->state = conn_state_shown(c, snap->info.state);
 }
 
 int stream_pump(conn *c, int k, int64_t now)
@@ -129,7 +130,7 @@ int stream_pump(conn *c, int k, int64_t now)
             return 0;
         s->info_sent = 1;
         if (s->flags & PROTO_STREAM_PROGRESS) {     /* right away (5.4) */
-            fill_progress(&m, s->tag, &snap);
+            fill_progress(c, &m, s->tag, &snap);
             if (conn_send(c, &m) < 0)
                 return 0;
             s->last_progress_ms = now;
@@ -186,7 +187,7 @@ int stream_pump(conn *c, int k, int64_t now)
          snap.info.state != s->last_progress_state ||
          now - s->last_progress_ms >= PROTO_PROGRESS_MAX_S * 1000) &&
         now - s->last_progress_ms >= PROTO_PROGRESS_MIN_MS) {
-        fill_progress(&m, s->tag, &snap);
+        fill_progress(c, &m, s->tag, &snap);
         if (conn_send(c, &m) == 0) {
             s->last_progress_ms = now;
             s->last_progress_done = snap.info.tiles_done;
@@ -203,7 +204,7 @@ int stream_pump(conn *c, int k, int64_t now)
         if ((s->flags & PROTO_STREAM_PROGRESS) &&
             now - s->last_progress_ms >= PROTO_PROGRESS_MIN_MS &&
             snap.info.tiles_done != s->last_progress_done) {
-            fill_progress(&m, s->tag, &snap);
+            fill_progress(c, &m, s->tag, &snap);
             conn_send(c, &m);
         }
         memset(&m, 0, sizeof m);

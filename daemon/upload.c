@@ -221,6 +221,15 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
     js->conn_id = c->id;
     js->tag = m->tag;
     js->stream_flags = sb->flags;
+    /* room on disk for the upload, promised until intake is done with it
+     * (then the image's worst case is promised instead) */
+    if (jobs_disk_room(total, err, sizeof err) < 0) {
+        jobs_submission_free(js);
+        conn_send_error(c, m->tag, 0, PROTO_E_BUSY, err);
+        return;
+    }
+    spool_reserve_upload(up_sp, total);
+    js->reserved = total;
     c->upload_fd = spool_upload_create(up_sp, total, js->upload_path,
                                        sizeof js->upload_path, err, sizeof err);
     if (c->upload_fd < 0) {

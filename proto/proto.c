@@ -139,6 +139,7 @@ const char *proto_state_name(uint8_t state)
     case PROTO_JOB_DONE:        return "done";
     case PROTO_JOB_FAILED:      return "failed";
     case PROTO_JOB_CANCELLED:   return "cancelled";
+    case PROTO_JOB_BLOCKED:     return "blocked";
     default:                    return "unknown";
     }
 }
@@ -856,7 +857,7 @@ static void visit_list(codec *c, proto_list *m)
     uint32_t all = 0;
     int s;
 
-    for (s = PROTO_JOB_QUEUED; s <= PROTO_JOB_CANCELLED; s++)
+    for (s = PROTO_JOB_QUEUED; s <= PROTO_JOB_STATE_MAX; s++)
         all |= 1u << s;
     c_u32(c, &m->state_mask, "state mask");
     want_flags(c, m->state_mask, all, "state mask");
@@ -940,9 +941,11 @@ static void visit_tile(codec *c, proto_tile *m)
     want_u(c, m->chunk.len, 1, UINT32_MAX, "chunk: length");
 }
 
+/* A job state: any (lo QUEUED), or a final one (lo DONE: END). */
 static void want_state(codec *c, uint8_t state, uint8_t lo, const char *what)
 {
-    want_u(c, state, lo, PROTO_JOB_CANCELLED, what);
+    want_u(c, state, lo, lo == PROTO_JOB_DONE ? PROTO_JOB_CANCELLED :
+           PROTO_JOB_STATE_MAX, what);
 }
 
 static void want_tiles(codec *c, uint32_t done, uint32_t total)

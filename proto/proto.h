@@ -31,7 +31,7 @@
 
 #define PROTO_MAGIC         "TSRP"      /* 4 bytes, first in every frame */
 #define PROTO_VERSION_MIN   1           /* the versions this code speaks */
-#define PROTO_VERSION       2
+#define PROTO_VERSION       3
 #define PROTO_HEADER_SIZE   16
 
 #define PROTO_TCP_PORT      7411
@@ -95,8 +95,12 @@ enum proto_state {
     PROTO_JOB_RUNNING   = 2,
     PROTO_JOB_DONE      = 3,
     PROTO_JOB_FAILED    = 4,
-    PROTO_JOB_CANCELLED = 5
+    PROTO_JOB_CANCELLED = 5,
+    PROTO_JOB_BLOCKED   = 6     /* version 3: waits for a resource (disk,
+                                 * memory); the message says which. Shown
+                                 * to versions 1 and 2 as QUEUED */
 };
+#define PROTO_JOB_STATE_MAX 6
 
 /* Pixel types, numbered as OpenEXR's exr_pixel_type_t. */
 enum proto_pixel {

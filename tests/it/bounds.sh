@@ -18,6 +18,13 @@ bounds_py() {
 }
 
 daemon_fds() { ls "/proc/$D_PID/fd" | wc -l; }
+EXRCHECK="$B/tests/exrcheck"
+
+# jget JOB KEY: one field of `tessera --json status JOB`
+jget() {
+    "$TESSERA" --json status "$1" 2>/dev/null |
+        python3 -c 'import json,sys; print(json.load(sys.stdin)[sys.argv[1]])' "$2"
+}
 
 # --- descriptors: 300 jobs under a limit of 256 descriptors -------------
 # Ended jobs hold no descriptor (their tile logs are opened when read), so
@@ -120,6 +127,59 @@ check "... saying the render time limit ran out" grep -q \
     'render time limit of 1 s (max_job_time) ran out with [0-9]* of 510 tiles' "$T_TMP/w3.out" "$T_TMP/w3.err"
 stop_daemon
 unset D_SPOOL
+
+# --- disk: a job is accepted only with room for its image; a full disk
+# blocks it (never FAILED) and it goes on when there is room again ------------
+mkdir -p "$T_TMP/disk"
+if [ "$(id -u)" -eq 0 ] && mount -t tmpfs -o size=20m tmpfs "$T_TMP/disk" 2>/dev/null; then
+    D_SPOOL=$T_TMP/disk/spool
+    start_daemon --spool-min-free 1 --threads 1 || { fail "daemon start"; finish bounds; exit 1; }
+    TESSERA_SERVER=$D_ADDR; export TESSERA_SERVER
+    # each 512x512 float, uncompressed: 4 MiB of tiles at worst; 19 MiB of
+    # the 20 MiB disk may be promised, so four fit and a fifth does not
+    hold_queue
+    _ids=
+    for _k in 1 2 3 4; do
+        _j=$("$TESSERA" -q submit scenes/tiny.json --width 512 --height 512 \
+            --float --compression none --detach 2>"$T_TMP/disk.err") ||
+            fail "disk: job $_k of 4 refused: $(cat "$T_TMP/disk.err")"
+        _ids="$_ids $_j"
+    done
+    check_fails "a fifth 4 MiB job is refused: the disk is promised (exit 69)" 69 \
+        "the spool has no room for it now: [0-9]+ MiB free, [0-9]+ MiB of it promised.*[45] MiB needed" \
+        "$TESSERA" --no-wait-busy submit scenes/tiny.json --width 512 --height 512 \
+        --float --compression none --detach
+    # now something else fills the disk
+    dd if=/dev/zero of="$T_TMP/disk/filler" bs=64k 2>/dev/null
+    check "the disk is full" sh -c "[ \$(df -k --output=avail '$T_TMP/disk' | tail -n 1) -lt 64 ]"
+    check_fails "no job is accepted on a full disk (exit 69)" 69 \
+        "the spool has no room for it now" \
+        "$TESSERA" --no-wait-busy submit scenes/tiny.json --detach
+    release_queue
+    _first=$(echo $_ids | cut -d' ' -f1)
+    _i=0
+    while [ "$(jget "$_first" state)" != blocked ] && [ $_i -lt 400 ]; do
+        sleep 0.025; _i=$((_i + 1)); done
+    check "a job that meets the full disk is blocked, not failed" \
+        test "$(jget "$_first" state)" = blocked
+    check "... and says why" sh -c \
+        "'$TESSERA' status $_first | grep -q 'message: *the spool.s disk is full'"
+    check "list shows it blocked" sh -c "'$TESSERA' list --state blocked | grep -q '^ *$_first '"
+    check "no job has failed" sh -c "! '$TESSERA' list --state failed | grep -q '[0-9]'"
+    rm -f "$T_TMP/disk/filler"
+    for _j in $_ids; do
+        check "job $_j goes on when there is room again, to its end" "$TESSERA" wait "$_j"
+    done
+    "$TESSERAD" render scenes/tiny.json --width 512 --height 512 --float \
+        --compression none -o "$T_TMP/disk-ref.exr" -q
+    check "the blocked job's image is the one-shot's" sh -c \
+        "'$TESSERA' -q fetch $_first -o '$T_TMP/disk-f.exr' && '$EXRCHECK' same '$T_TMP/disk-f.exr' '$T_TMP/disk-ref.exr'"
+    stop_daemon
+    umount "$T_TMP/disk" || umount -l "$T_TMP/disk"
+    unset D_SPOOL
+else
+    echo "bounds: skipped the full-disk checks: they need root to mount a tmpfs"
+fi
 
 if [ -n "${TESSERA_SAN:-}" ] || echo "$B" | grep -q san; then
     echo "bounds: the memory attacks skipped under a sanitizer build"

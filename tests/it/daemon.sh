@@ -299,17 +299,18 @@ check_fails "past its retention the job is gone" 66 "no job" "$TESSERA" status "
 check "... and so is its spool folder" sh -c "[ ! -d '$D_SPOOL/jobs/$j' ]"
 stop_daemon
 
-# a full spool while a mesh passed as an open file is copied in: the
-# server's failure (INTERNAL, exit 69, "No space left"), not a bad request
+# a full spool when a mesh passed as an open file is to be copied in: the
+# upload is not promised room, so it is refused at once (BUSY, exit 69 with
+# --no-wait-busy, saying how much is missing), never a bad request
 mkdir -p "$T_TMP/small"
 if [ "$(id -u)" -eq 0 ] && mount -t tmpfs -o size=3m tmpfs "$T_TMP/small" 2>/dev/null; then
     "$B/mkmesh" -n 40000 -o "$T_TMP/fm" >/dev/null
     D_SPOOL=$T_TMP/small/spool
-    start_daemon || exit 1
+    start_daemon --spool-min-free 0 || exit 1
     dd if=/dev/zero of="$T_TMP/small/filler" bs=1k count=2500 2>/dev/null
-    check_fails "a full spool during a FILES copy: exit 69, the disk named" 69 \
-        "the spool cannot take it: No space left on device \(INTERNAL\)" \
-        "$TESSERA" --server "$D_SOCK" submit "$T_TMP/fm.json" -o "$T_TMP/fm.exr"
+    check_fails "a full spool for a FILES upload: exit 69, the room named" 69 \
+        "the spool has no room for it now: 0 MiB free.*MiB needed" \
+        "$TESSERA" --no-wait-busy --server "$D_SOCK" submit "$T_TMP/fm.json" -o "$T_TMP/fm.exr"
     stop_daemon
     umount "$T_TMP/small" || umount -l "$T_TMP/small"
 else

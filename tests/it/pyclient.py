@@ -73,7 +73,8 @@ CODE = {v: k for k, v in ERROR_CODES.items()}
 
 # --------------------------------------------------------------- section 9
 
-STATES = {1: 'queued', 2: 'running', 3: 'done', 4: 'failed', 5: 'cancelled'}
+STATES = {1: 'queued', 2: 'running', 3: 'done', 4: 'failed', 5: 'cancelled',
+          6: 'blocked'}
 QUEUED, RUNNING, DONE, FAILED, CANCELLED = 1, 2, 3, 4, 5
 
 # SUBMIT / ATTACH flags (7.5, 7.10), ACCEPTED flags (7.9)
