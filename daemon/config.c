@@ -48,6 +48,8 @@ static const key keys[] = {
      "DIR", "where accepted jobs and their tiles are kept"},
     {"spool_min_free", K_INT, OFF(spool_min_free_mib), 0, 0, 1 << 20, "64",
      "MIB", "disk the spool keeps free: jobs that would need it are refused"},
+    {"scene_memory", K_INT, OFF(scene_memory_mib), 0, 0, 1 << 30, "0",
+     "MIB", "memory of built scenes at once (0: half the machine's)"},
     {"threads", K_INT, OFF(threads), 0, 0, 1024, "0",
      "N", "render worker threads (0: one per core)"},
     {"retention", K_INT, OFF(retention), 0, 0, 365 * 86400, "86400",

@@ -28,6 +28,7 @@ typedef struct config {
     int max_job_output_mib;     /* one job's worst-case image */
     int max_job_time;           /* seconds of rendering, 0: no limit */
     int spool_min_free_mib;     /* the spool's disk keeps this much free */
+    int scene_memory_mib;       /* built scenes at once; 0: half the RAM */
     int handshake_timeout;      /* seconds */
     int idle_timeout;           /* seconds */
     int log_level;              /* enum log_level */

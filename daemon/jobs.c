@@ -407,6 +407,32 @@ static void recover_one(void *ctx, const spool_meta *sm)
 
 enum work_kind { WORK_NONE, WORK_LOAD, WORK_TILE };
 
+/* --- scene memory ---------------------------------------------------- */
+
+/* What j's built scene takes, estimated at intake (a job from an older
+ * spool has no estimate: a small one is assumed). */
+static uint64_t scene_mem(const job *j)
+{
+    return j->m.scene_memory ? j->m.scene_memory : (1u << 20);
+}
+
+/* Built scenes in memory (or being built), and of those, the ones that
+ * may be dropped now (nothing renders them: preempted, or paused). Called
+ * with J.lock held. */
+static uint64_t mem_used(uint64_t *idle)
+{
+    uint64_t n = 0, i = 0;
+    for (job *j = J.head; j; j = j->next)
+        if (j->scene || j->loading) {
+            n += scene_mem(j);
+            if (j->scene && !j->loading && j->ninflight == 0)
+                i += scene_mem(j);
+        }
+    if (idle)
+        *idle = i;
+    return n;
+}
+
 /* Gives j its built scene, and the in-flight map that rendering needs:
  * 0, or -1 (nothing changed) when out of memory. Called with J.lock. */
 static int give_scene(job *j, rt_scene *s)
@@ -426,6 +452,38 @@ static rt_scene *take_scene(job *j)
     free(j->inflight);
     j->inflight = NULL;
     return s;
+}
+
+/* Before j's scene is built: makes room for it within the scene memory
+ * budget by dropping the scenes that nothing renders now (jobs preempted
+ * by a higher priority, lowest in run order first; they are queued again
+ * and build theirs anew when their turn comes), into drop[] (at most
+ * ndrop, freed by the caller after unlocking). Returns 0 when j fits, or
+ * -1 when it cannot fit beside the scenes being rendered. With J.lock. */
+static int make_room(job *j, rt_scene **drop, int ndrop, int *ndropped)
+{
+    *ndropped = 0;
+    uint64_t used = mem_used(NULL), need = scene_mem(j);
+    while (used + need > J.cfg.scene_memory && *ndropped < ndrop) {
+        job *victim = NULL;
+        for (job *q = J.head; q; q = q->next)
+            if (q != j && q->scene && !q->loading && q->ninflight == 0 &&
+                (!victim || q->m.priority < victim->m.priority ||
+                 (q->m.priority == victim->m.priority && q->m.id > victim->m.id)))
+                victim = q;
+        if (!victim)
+            break;
+        log_info("job %" PRIu64 ": its scene (~%" PRIu64 " MiB) is dropped to "
+                 "make room for job %" PRIu64 "'s; it is built again when its "
+                 "turn comes", victim->m.id, scene_mem(victim) >> 20, j->m.id);
+        used -= scene_mem(victim);
+        drop[(*ndropped)++] = take_scene(victim);
+        stop_clock(victim);
+        if (victim->m.state == PROTO_JOB_RUNNING)
+            victim->m.state = PROTO_JOB_QUEUED;
+        push_changed(victim);
+    }
+    return used + need > J.cfg.scene_memory ? -1 : 0;
 }
 
 /* Best runnable job and what to do on it; called with J.lock held. */
@@ -601,6 +659,30 @@ static void *worker_main(void *arg)
         j->refs++;
         J.busy++;
         if (kind == WORK_LOAD) {
+            rt_scene *dropped[8];
+            int nd;
+            if (make_room(j, dropped, 8, &nd) < 0) {
+                char why[200];
+                snprintf(why, sizeof why, "waits for scene memory: its scene "
+                         "needs ~%" PRIu64 " MiB, the scenes being rendered use "
+                         "~%" PRIu64 " of the %" PRIu64 " MiB budget "
+                         "(scene_memory)", scene_mem(j) >> 20,
+                         mem_used(NULL) >> 20, J.cfg.scene_memory >> 20);
+                log_info("job %" PRIu64 " blocked: %s", j->m.id, why);
+                block(j, BLOCK_MEMORY, why);
+            }
+            if (nd || j->m.state == PROTO_JOB_BLOCKED) {
+                int blocked = j->m.state == PROTO_JOB_BLOCKED;
+                J.busy--;
+                pthread_mutex_unlock(&J.lock);
+                for (int k = 0; k < nd; k++)
+                    rt_scene_free(dropped[k]);
+                if (blocked)
+                    save_meta(j);
+                pthread_mutex_lock(&J.lock);
+                unref(j);
+                continue;   /* pick again: the lock was let go */
+            }
             j->loading = 1;
             pthread_mutex_unlock(&J.lock);
             rt_error rerr;
@@ -624,6 +706,11 @@ static void *worker_main(void *arg)
                 save = begin_run(j);
                 push_changed(j);
                 pthread_cond_broadcast(&J.work);
+                uint64_t used = mem_used(NULL);
+                log_info("job %" PRIu64 ": scene built (~%" PRIu64 " MiB; "
+                         "scenes in memory ~%" PRIu64 " of %" PRIu64 " MiB)",
+                         j->m.id, scene_mem(j) >> 20, used >> 20,
+                         J.cfg.scene_memory >> 20);
             }
             /* ended now or while loading: a cancel left the upload to us */
             int ended = !active(j);
@@ -942,7 +1029,16 @@ static int work_check(const spool_meta *m, char *err, size_t errlen)
     pthread_mutex_lock(&J.lock);
     int64_t max_samples = J.cfg.max_job_samples;
     uint64_t max_out = J.cfg.max_job_output;
+    uint64_t max_mem = J.cfg.scene_memory;
     pthread_mutex_unlock(&J.lock);
+    if (m->scene_memory > max_mem) {
+        snprintf(err, errlen, "its scene needs ~%" PRIu64 " MiB to render "
+                 "(%" PRIu64 " triangles and objects), more than this server's "
+                 "scene memory of %" PRIu64 " MiB (scene_memory): split it, or "
+                 "use fewer triangles", m->scene_memory >> 20,
+                 (m->scene_memory - (1u << 20)) / 150, max_mem >> 20);
+        return -1;
+    }
     uint64_t samples = (uint64_t)m->info.width * (uint64_t)m->info.height * m->spp;
     int fl = m->info.pixel_type == EXRIO_FLOAT;
     uint64_t out = (uint64_t)m->info.width * (uint64_t)m->info.height * 4 * (fl ? 4 : 2);
@@ -1001,7 +1097,11 @@ static void intake_one(jobs_submission *s)
      * comes, not twice, and takes no memory while it waits. */
     pthread_mutex_lock(&J.lock);
     int runs_now = !J.draining &&
-                   jobs_ahead(m->priority, UINT64_MAX) < (uint32_t)J.nworkers;
+                   jobs_ahead(m->priority, UINT64_MAX) < (uint32_t)J.nworkers &&
+                   /* and its scene surely fits the budget: a mesh file's
+                    * bytes grow ~13x when built (rt_scene_memory) */
+                   mem_used(NULL) + 16 * (uint64_t)size + (1u << 20) <=
+                       J.cfg.scene_memory;
     pthread_mutex_unlock(&J.lock);
     upload_map u = {m, base, size};
     rt_overrides ov = meta_overrides(m);
@@ -1027,6 +1127,7 @@ static void intake_one(jobs_submission *s)
         reject(s, PROTO_E_BAD_REQUEST, err);
         return;
     }
+    m->scene_memory = rt_scene_memory(built);
     if (work_check(m, err, sizeof err) < 0) {
         rt_scene_free(built);
         reject(s, PROTO_E_LIMIT, err);
@@ -1073,7 +1174,8 @@ static void intake_one(jobs_submission *s)
     /* keep the built scene only for a job that a worker takes now; the
      * others build theirs when their turn comes (memory for queued jobs) */
     if (runs_now && jobs_ahead(j->m.priority, j->m.id) < (uint32_t)J.nworkers &&
-        !J.draining && give_scene(j, built) == 0)
+        !J.draining && mem_used(NULL) + scene_mem(j) <= J.cfg.scene_memory &&
+        give_scene(j, built) == 0)
         built = NULL;
     pthread_cond_broadcast(&J.work);
     pthread_mutex_unlock(&J.lock);
@@ -1184,6 +1286,30 @@ int jobs_disk_room(uint64_t need, char *err, size_t errlen)
     uint64_t promised = disk_promised(NULL);
     pthread_mutex_unlock(&J.lock);
     return room_for(need, promised, err, errlen);
+}
+
+/* Memory-blocked jobs go on, in run order, while they fit beside the
+ * scenes being rendered (idle ones can be dropped for them). */
+static void unblock_memory(void)
+{
+    pthread_mutex_lock(&J.lock);
+    uint64_t idle, busy = mem_used(&idle);
+    busy -= idle;
+    for (;;) {
+        job *best = NULL;
+        for (job *j = J.head; j; j = j->next)
+            if (j->m.state == PROTO_JOB_BLOCKED && j->blocked == BLOCK_MEMORY &&
+                (!best || j->m.priority > best->m.priority ||
+                 (j->m.priority == best->m.priority && j->m.id < best->m.id)))
+                best = j;
+        if (!best || busy + scene_mem(best) > J.cfg.scene_memory)
+            break;
+        busy += scene_mem(best);
+        log_info("job %" PRIu64 ": scene memory is free again; it goes on",
+                 best->m.id);
+        unblock(best);
+    }
+    pthread_mutex_unlock(&J.lock);
 }
 
 /* Disk-blocked jobs go on when the disk has room for what each may still
@@ -1607,6 +1733,7 @@ int jobs_expire(int64_t now_ms)
     int n = 0;
     fail_overtime();
     unblock_disk();
+    unblock_memory();
     pthread_mutex_lock(&J.lock);
     int64_t keep_ms = (int64_t)J.cfg.retention_s * 1000;
     for (job **p = &J.head; *p;) {

@@ -73,6 +73,7 @@ typedef struct jobs_config {
     uint64_t max_job_output;    /* bytes of the worst-case image */
     int max_job_time_s;         /* rendering, 0: no limit */
     uint64_t spool_min_free;    /* bytes the spool's disk keeps free */
+    uint64_t scene_memory;      /* bytes of built scenes at once */
 } jobs_config;
 
 /* Recovers the spool (every job in it comes back: finished ones stay

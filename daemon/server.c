@@ -415,6 +415,12 @@ static jobs_config jobs_cfg_of(const config *c)
     jc.max_job_output = (uint64_t)c->max_job_output_mib << 20;
     jc.max_job_time_s = c->max_job_time;
     jc.spool_min_free = (uint64_t)c->spool_min_free_mib << 20;
+    jc.scene_memory = (uint64_t)c->scene_memory_mib << 20;
+    if (!jc.scene_memory) {     /* half the machine's memory */
+        long pages = sysconf(_SC_PHYS_PAGES), psz = sysconf(_SC_PAGESIZE);
+        jc.scene_memory = pages > 0 && psz > 0 ? (uint64_t)pages * (uint64_t)psz / 2
+                                               : (uint64_t)4 << 30;
+    }
     return jc;
 }
 

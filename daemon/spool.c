@@ -544,6 +544,7 @@ static char *meta_json(const spool_meta *m)
     json_object_set_new(o, "depth", json_integer(m->depth));
     json_object_set_new(o, "message", json_string(m->message));
     json_object_set_new(o, "embree_isa", json_string(m->isa));
+    json_object_set_new(o, "scene_memory", json_integer((json_int_t)m->scene_memory));
     json_object_set_new(o, "scene_size", json_integer(m->scene_size));
     json_object_set_new(o, "attachments", att);
     char *s = json_dumps(o, JSON_INDENT(1) | JSON_SORT_KEYS);
@@ -611,6 +612,7 @@ static int meta_parse(const char *text, size_t n, spool_meta *m)
     m->spp = (uint32_t)GETI("spp");
     m->depth = (uint32_t)GETI("depth");
     m->scene_size = (uint32_t)GETI("scene_size");
+    m->scene_memory = (uint64_t)GETI("scene_memory");    /* 0 if absent */
 #undef GETI
     char e[128];
     if (exrio_info_check(&m->info, e, sizeof e) < 0)

@@ -46,6 +46,8 @@ typedef struct spool_meta {
     char isa[16];                   /* Embree ISA its tiles are rendered at
                                      * ("" in a spool older than this) */
     uint32_t scene_size;            /* JSON bytes at the start of upload */
+    uint64_t scene_memory;          /* its built scene, estimated (bytes;
+                                     * 0 in a spool older than this) */
     uint32_t nattach;
     char attach_name[PROTO_MAX_ATTACHMENTS][PROTO_MAX_NAME + 1];
     uint64_t attach_size[PROTO_MAX_ATTACHMENTS];

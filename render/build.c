@@ -360,6 +360,20 @@ int rt_scene_spp(const rt_scene *s) { return s->d.spp; }
 int rt_scene_depth(const rt_scene *s) { return s->d.depth; }
 uint64_t rt_scene_triangles(const rt_scene *s) { return s->d.ntriangles; }
 
+/* Measured as the peak RSS of `tesserad render` (one thread, 64x48) less
+ * that of scenes/tiny.json: 141 MB for 1M mesh triangles, 573 MB for 4M,
+ * so ~145 bytes a triangle with its BVH, vertices and mapped file; objects
+ * other than meshes cost a BVH node and their parameters. Rounded up. */
+#define MEM_PER_TRIANGLE    150u
+#define MEM_PER_OBJECT      256u
+#define MEM_BASE            (1u << 20)
+
+uint64_t rt_scene_memory(const rt_scene *s)
+{
+    return MEM_BASE + MEM_PER_TRIANGLE * s->d.ntriangles +
+           (uint64_t)MEM_PER_OBJECT * s->d.nobjects;
+}
+
 const char *rt_version(void)
 {
     return "tessera 0.1.0 (embree " RTC_VERSION_STRING ")";

@@ -85,6 +85,11 @@ int rt_scene_spp(const rt_scene *s);
 int rt_scene_depth(const rt_scene *s);
 uint64_t rt_scene_triangles(const rt_scene *s);
 
+/* The memory s takes once built (Embree's BVH, the geometry, the mapped
+ * meshes), estimated from its contents: the same for a checked scene as
+ * for a loaded one, so that it can be known before the build. */
+uint64_t rt_scene_memory(const rt_scene *s);
+
 /*
  * Renders the pixels [x0, x0+w) x [y0, y0+h) of the frame (y grows down,
  * row 0 at the top) into `rgba`, w*h*4 floats, row-major, linear RGB and

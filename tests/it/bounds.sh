@@ -7,6 +7,7 @@
 . tests/lib.sh
 
 TESSERA="$B/tessera"
+TESSERAD="$B/tesserad"
 PY=python3
 
 bounds_py() {
@@ -180,6 +181,61 @@ if [ "$(id -u)" -eq 0 ] && mount -t tmpfs -o size=20m tmpfs "$T_TMP/disk" 2>/dev
 else
     echo "bounds: skipped the full-disk checks: they need root to mount a tmpfs"
 fi
+
+# --- scene memory: built scenes count against scene_memory ----------------
+# a rock of 199808 triangles is ~29 MiB built (150 bytes a triangle, plus
+# 1 MiB): one fits a budget of 40 MiB, two do not; 300k triangles never do
+"$B/mkmesh" -n 200000 -o "$T_TMP/rock" >/dev/null
+"$B/mkmesh" -n 300000 -o "$T_TMP/rock3" >/dev/null
+D_SPOOL=$T_TMP/spool-mem
+start_daemon --scene-memory 40 --threads 1 || { fail "daemon start"; finish bounds; exit 1; }
+TESSERA_SERVER=$D_ADDR; export TESSERA_SERVER
+check_fails "a scene bigger than the whole budget is refused at once (LIMIT)" 69 \
+    "its scene needs ~43 MiB to render .* scene memory of 40 MiB \(scene_memory\)" \
+    "$TESSERA" submit "$T_TMP/rock3.json" --width 64 --height 48 -o "$T_TMP/r3.exr"
+# preempted: A (running, held) loses its scene to B of a higher priority,
+# and builds it again when its turn comes; the budget holds throughout
+hold_queue
+A=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 320 --height 180 --detach)
+step_queue
+_i=0
+while [ "$(jget "$A" tiles_done)" = 0 ] && [ $_i -lt 400 ]; do
+    step_queue; _i=$((_i + 1)); done
+_st=$(jget "$A" state); _d=$(jget "$A" tiles_done); _t=$(jget "$A" tiles_total)
+check "job A runs, held with tiles left ($_st, $_d of $_t)" sh -c \
+    "[ '$_st' = running ] && [ '$_d' -lt '$_t' ]"
+B=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 320 --height 180 --priority 10 --detach)
+release_queue
+check "B of a higher priority is done" "$TESSERA" wait "$B"
+check "A is done too" "$TESSERA" wait "$A"
+check "A's scene was dropped to make room for B's" \
+    grep -q "job $A: its scene (~29 MiB) is dropped to make room for job $B's" "$D_LOG"
+check "A's image is the one-shot's all the same" sh -c \
+    "'$TESSERA' -q fetch $A -o '$T_TMP/ra.exr' &&
+     '$TESSERAD' render '$T_TMP/rock.json' --width 320 --height 180 -o '$T_TMP/ra-ref.exr' -q &&
+     '$EXRCHECK' same '$T_TMP/ra.exr' '$T_TMP/ra-ref.exr'"
+check "built scenes never passed the budget (the log's account)" sh -c \
+    "grep 'scenes in memory' '$D_LOG' | sed 's/.*scenes in memory ~\([0-9]*\) of \([0-9]*\) MiB.*/\1 \2/' |
+     awk '\$1 > \$2 { bad = 1 } END { exit bad || NR < 3 }'"
+stop_daemon
+# blocked: B cannot build beside A's scene while A's one long tile renders
+# (two workers); it waits, saying so, and goes on once A's scene is gone
+start_daemon --scene-memory 40 --threads 2 || { fail "daemon start"; finish bounds; exit 1; }
+A=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 512 --height 512 --spp 256 --tile 512 --detach)
+_i=0
+while [ "$(jget "$A" state)" != running ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
+B=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 64 --height 48 --detach)
+_i=0
+while [ "$(jget "$B" state)" != blocked ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
+check "B waits for scene memory: blocked" test "$(jget "$B" state)" = blocked
+_st=$(jget "$A" state); _d=$(jget "$A" tiles_done)
+check "... while A's only tile was still rendering ($_st, $_d tiles)" sh -c \
+    "[ '$_st' = running ] && [ '$_d' = 0 ]"
+check "... saying why" sh -c "'$TESSERA' status $B | grep -q 'waits for scene memory: its scene needs ~29 MiB'"
+check "cancel A" "$TESSERA" -q cancel "$A"
+check "B goes on once A's scene is gone, to its end" "$TESSERA" wait "$B"
+stop_daemon
+unset D_SPOOL
 
 if [ -n "${TESSERA_SAN:-}" ] || echo "$B" | grep -q san; then
     echo "bounds: the memory attacks skipped under a sanitizer build"
