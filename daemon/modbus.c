@@ -205,11 +205,26 @@ static void mb_fill(int64_t now)
 
 /* --- requests ---------------------------------------------------------- */
 
-/* What a whole request (frame of len bytes, header checked) must get
- * instead of modbus_reply(): 0 when it may go to modbus_reply, else the
- * exception code. libmodbus's own checks on what passes here (the address
- * range, a coil value) answer at once. */
-static int mb_refusal(const uint8_t *req, size_t len)
+size_t modbus_srv_frame_size(const uint8_t *hdr, const char **why)
+{
+    unsigned proto = (unsigned)hdr[2] << 8 | hdr[3];
+    unsigned len = (unsigned)hdr[4] << 8 | hdr[5];
+
+    if (proto != 0) {
+        *why = "protocol id is not 0";
+        return 0;
+    }
+    /* unit id + function code at least, a 253-byte PDU at most */
+    if (len < 2 || len > MODBUS_SRV_MAX_FRAME - MB_HEADER + 1) {
+        *why = "bad MBAP length";
+        return 0;
+    }
+    return MB_HEADER - 1 + len;
+}
+
+/* libmodbus's own checks on what passes here (the address range, a coil
+ * value) answer at once. */
+int modbus_srv_refusal(const uint8_t *req, size_t len, int writes)
 {
     size_t pdu = len - MB_HEADER;           /* function code + data */
     uint8_t unit = req[6], fc = req[7];
@@ -228,13 +243,13 @@ static int mb_refusal(const uint8_t *req, size_t len)
             return MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE;
         return 0;
     case MODBUS_FC_WRITE_SINGLE_COIL:
-        if (!atomic_load(&M.writes))
+        if (!writes)
             return MODBUS_EXCEPTION_ILLEGAL_FUNCTION;
         if (pdu != 5 || (qty != 0 && qty != 0xFF00))
             return MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE;
         return 0;
     case MODBUS_FC_WRITE_MULTIPLE_COILS:
-        if (!atomic_load(&M.writes))
+        if (!writes)
             return MODBUS_EXCEPTION_ILLEGAL_FUNCTION;
         if (pdu < 6 || qty < 1 || qty > MODBUS_MAX_WRITE_BITS ||
             req[12] != (qty + 7) / 8 || pdu != 6u + req[12])
@@ -249,7 +264,7 @@ static int mb_refusal(const uint8_t *req, size_t len)
  * could not be sent whole (the caller closes). */
 static int mb_answer(mb_conn *c, int64_t now)
 {
-    int exc = mb_refusal(c->buf, c->need);
+    int exc = modbus_srv_refusal(c->buf, c->need, atomic_load(&M.writes));
     int rc;
 
     modbus_set_socket(M.ctx, c->fd);
@@ -314,19 +329,14 @@ static void mb_conn_readable(mb_conn *c, int64_t now)
         if (c->have < c->need)
             continue;
         if (c->state == MB_HEADER_WAIT) {
-            unsigned proto = (unsigned)c->buf[2] << 8 | c->buf[3];
-            unsigned len = (unsigned)c->buf[4] << 8 | c->buf[5];
-            if (proto != 0) {
-                mb_conn_close(c, "protocol id is not 0");
-                return;
-            }
-            /* unit id + function code at least, a 253-byte PDU at most */
-            if (len < 2 || len > MODBUS_SRV_MAX_FRAME - MB_HEADER + 1) {
-                mb_conn_close(c, "bad MBAP length");
+            const char *why;
+            size_t need = modbus_srv_frame_size(c->buf, &why);
+            if (need == 0) {
+                mb_conn_close(c, why);
                 return;
             }
             c->state = MB_BODY_WAIT;
-            c->need = MB_HEADER - 1 + len;
+            c->need = need;
             continue;
         }
         c->last_ms = now;
@@ -504,8 +514,8 @@ int modbus_start(const config *cfg, int listen_fd, char *err, size_t errlen)
     M.wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
     /* the context only formats replies and sends them on a socket we set;
      * it never connects. A tiny response timeout: should a request that
-     * libmodbus answers with a flush slip past mb_refusal, it costs 1 us,
-     * not 0.5 s. */
+     * libmodbus answers with a flush slip past modbus_srv_refusal, it
+     * costs 1 us, not 0.5 s. */
     M.ctx = modbus_new_tcp("127.0.0.1", MODBUS_TCP_DEFAULT_PORT);
     M.map = modbus_mapping_new_start_address(0, COIL_COUNT, 0, DI_COUNT, 0, 0,
                                              0, IR_COUNT);

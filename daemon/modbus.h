@@ -9,6 +9,7 @@
 #define TESSERA_MODBUS_H
 
 #include <stddef.h>
+#include <stdint.h>
 
 #include "daemon/config.h"
 
@@ -30,6 +31,20 @@
  * a request in one segment; this only bounds how long a trickling peer
  * holds a slot with a partial frame. */
 #define MODBUS_SRV_FRAME_TIMEOUT_S 5
+
+/* --- request framing: pure functions on a peer's bytes (no sockets, no
+ * state), what the server thread runs on every request; tools/fuzz/ feeds
+ * them arbitrary input */
+
+/* Checks the 7-byte MBAP header at hdr (protocol id 0, length 2..254).
+ * Returns the size of the whole frame, header included (8..260), or 0 with
+ * *why saying what is wrong: the connection is then closed unanswered. */
+size_t modbus_srv_frame_size(const uint8_t *hdr, const char **why);
+
+/* What the whole request req (len bytes, as modbus_srv_frame_size sized
+ * it) gets instead of modbus_reply(): 0 when libmodbus may answer it, else
+ * the Modbus exception code to send. writes: whether modbus_writes is on. */
+int modbus_srv_refusal(const uint8_t *req, size_t len, int writes);
 
 /* Starts serving when cfg->modbus is set or listen_fd >= 0 (a socket passed
  * by systemd, already listening; then cfg->modbus is not bound). Returns 0
