@@ -179,20 +179,17 @@ static char *trim(char *s)
     return s;
 }
 
-int config_load(config *c, const char *path, char *err, size_t errlen)
+/* The lines of f into c; name (a path) is what errors call it. */
+static int config_read(config *c, FILE *f, const char *name, char *err,
+                       size_t errlen)
 {
-    FILE *f = fopen(path, "r");
     char line[4096], msg[512];
     int lineno = 0, rc = 0;
 
-    if (!f) {
-        snprintf(err, errlen, "%s: %s", path, strerror(errno));
-        return -1;
-    }
     while (fgets(line, sizeof line, f)) {
         lineno++;
         if (!strchr(line, '\n') && !feof(f)) {
-            snprintf(err, errlen, "%s:%d: line longer than %zu bytes", path,
+            snprintf(err, errlen, "%s:%d: line longer than %zu bytes", name,
                      lineno, sizeof line - 2);
             rc = -1;
             break;
@@ -203,7 +200,7 @@ int config_load(config *c, const char *path, char *err, size_t errlen)
         char *eq = strchr(s, '=');
         if (!eq) {
             snprintf(err, errlen, "%s:%d: expected 'key = value', got '%s'",
-                     path, lineno, s);
+                     name, lineno, s);
             rc = -1;
             break;
         }
@@ -215,15 +212,47 @@ int config_load(config *c, const char *path, char *err, size_t errlen)
             v++;
         }
         if (config_set(c, k, v, msg, sizeof msg) < 0) {
-            snprintf(err, errlen, "%s:%d: %s", path, lineno, msg);
+            snprintf(err, errlen, "%s:%d: %s", name, lineno, msg);
             rc = -1;
             break;
         }
     }
     if (rc == 0 && ferror(f)) {
-        snprintf(err, errlen, "%s: read error", path);
+        snprintf(err, errlen, "%s: read error", name);
         rc = -1;
     }
+    return rc;
+}
+
+int config_load(config *c, const char *path, char *err, size_t errlen)
+{
+    FILE *f = fopen(path, "r");
+    int rc;
+
+    if (!f) {
+        snprintf(err, errlen, "%s: %s", path, strerror(errno));
+        return -1;
+    }
+    rc = config_read(c, f, path, err, errlen);
+    fclose(f);
+    return rc;
+}
+
+int config_parse(config *c, const char *text, size_t len, const char *name,
+                 char *err, size_t errlen)
+{
+    FILE *f;
+    int rc;
+
+    if (len == 0)               /* no lines; fmemopen may refuse size 0 */
+        return 0;
+    /* a stream over the text, so that a buffer is read by exactly the
+     * code that reads a file; "r" never writes to it */
+    if (!(f = fmemopen((void *)text, len, "r"))) {
+        snprintf(err, errlen, "%s: %s", name, strerror(errno));
+        return -1;
+    }
+    rc = config_read(c, f, name, err, errlen);
     fclose(f);
     return rc;
 }

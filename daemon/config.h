@@ -43,6 +43,11 @@ int config_set(config *c, const char *key, const char *value,
  * Returns 0 or -1. */
 int config_load(config *c, const char *path, char *err, size_t errlen);
 
+/* config_load on len bytes of text in memory (not NUL-terminated; the
+ * caller keeps it); errors call it name as they would call the file. */
+int config_parse(config *c, const char *text, size_t len, const char *name,
+                 char *err, size_t errlen);
+
 /* Number of keys and the i-th key's name and help (for --help, and to
  * build the command-line options). */
 int config_nkeys(void);
