@@ -10,14 +10,17 @@
  * checked request reaches libmodbus:
  *  - modbus_reply() answers reads and coil writes from a mapping filled
  *    from one jobs_counts_get() snapshot just before it;
- *  - modbus_reply_exception() answers everything refused here: function
- *    codes the map does not use (libmodbus would answer 0x11 with its
- *    version, and delays an "illegal function" by the response timeout),
- *    bad quantities (also delayed by libmodbus), writes while
- *    modbus_writes = 0, unit ids other than 0, 1 and 255.
- * Both send with send() on the context's socket, which is set to the
- * connection right before; a reply that does not fit the socket buffer at
- * once (a peer that does not read its answers) closes the connection.
+ *  - an exception reply built here (modbus_srv_exception) answers
+ *    everything refused here: function codes the map does not use
+ *    (libmodbus would answer 0x11 with its version, and delays an
+ *    "illegal function" by the response timeout), bad quantities (also
+ *    delayed by libmodbus), writes while modbus_writes = 0, unit ids other
+ *    than 0, 1 and 255. Not modbus_reply_exception(): it adds 0x80 to the
+ *    function code, which wraps for codes of 0x80 and up.
+ * Both are sent with send() on the connection (libmodbus on the context's
+ * socket, which is set to it right before); a reply that does not fit the
+ * socket buffer at once (a peer that does not read its answers) closes the
+ * connection.
  *
  * The render path never waits for this thread: it only takes the job
  * table's lock for a snapshot (jobs.h), and changes the queue through
@@ -222,6 +225,18 @@ size_t modbus_srv_frame_size(const uint8_t *hdr, const char **why)
     return MB_HEADER - 1 + len;
 }
 
+size_t modbus_srv_exception(const uint8_t *req, int exc, uint8_t *rsp)
+{
+    memcpy(rsp, req, 2);                    /* transaction id */
+    rsp[2] = rsp[3] = 0;                    /* protocol id */
+    rsp[4] = 0;
+    rsp[5] = 3;                             /* unit, function, code */
+    rsp[6] = req[6];
+    rsp[7] = req[7] | 0x80;
+    rsp[8] = (uint8_t)exc;
+    return MODBUS_SRV_EXCEPTION_SIZE;
+}
+
 /* libmodbus's own checks on what passes here (the address range, a coil
  * value) answer at once. */
 int modbus_srv_refusal(const uint8_t *req, size_t len, int writes)
@@ -269,7 +284,12 @@ static int mb_answer(mb_conn *c, int64_t now)
 
     modbus_set_socket(M.ctx, c->fd);
     if (exc) {
-        rc = modbus_reply_exception(M.ctx, c->buf, (unsigned)exc);
+        uint8_t rsp[MODBUS_SRV_EXCEPTION_SIZE];
+        size_t n = modbus_srv_exception(c->buf, exc, rsp);
+        ssize_t sent = send(c->fd, rsp, n, MSG_NOSIGNAL);
+        if (sent >= 0 && (size_t)sent != n)
+            errno = EMSGSIZE;
+        rc = sent >= 0 && (size_t)sent == n ? (int)n : -1;
     } else {
         mb_fill(now);
         uint8_t paused = M.map->tab_bits[COIL_PAUSED];

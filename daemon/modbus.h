@@ -46,6 +46,15 @@ size_t modbus_srv_frame_size(const uint8_t *hdr, const char **why);
  * the Modbus exception code to send. writes: whether modbus_writes is on. */
 int modbus_srv_refusal(const uint8_t *req, size_t len, int writes);
 
+/* An exception reply: the 7-byte MBAP header, the function code | 0x80
+ * and the exception code. */
+#define MODBUS_SRV_EXCEPTION_SIZE 9
+
+/* Writes into rsp the exception reply with code exc to the request req
+ * (at least 8 bytes): transaction and unit ids echoed, the function code
+ * with its top bit set. Returns its size, MODBUS_SRV_EXCEPTION_SIZE. */
+size_t modbus_srv_exception(const uint8_t *req, int exc, uint8_t *rsp);
+
 /* Starts serving when cfg->modbus is set or listen_fd >= 0 (a socket passed
  * by systemd, already listening; then cfg->modbus is not bound). Returns 0
  * (also when Modbus is off), or -1 with err set. */

@@ -245,6 +245,10 @@ def cmd_abuse():
     expect_exception("0x16 mask write", frame(6, 0x16, b"\x00\x00\xff\xff\x00\x00"),
                      0x16, ill_fn)
     expect_exception("0x7f", frame(7, 0x7F), 0x7F, ill_fn)
+    # codes with the top bit set stay as they are (libmodbus's exception
+    # reply adds 0x80: 0xc6 came back as 0x46, a normal-looking reply)
+    expect_exception("0x80", frame(16, 0x80), 0x80, ill_fn)
+    expect_exception("0xc6", frame(17, 0xC6, b"\x04\x00\x14\x00\x0a"), 0xC6, ill_fn)
     expect_exception("read 0 registers", read_ir(8, 0, 0), 4, 3)
     expect_exception("read 126 registers", read_ir(9, 0, 126), 4, 3)
     expect_exception("read past the map", read_ir(10, 20, 10), 4, 2)
