@@ -179,11 +179,16 @@ static char *trim(char *s)
     return s;
 }
 
+/* A line holds any setting config_dump writes: the longest value (a
+ * PATH_MAX path) quoted after the longest key, so that --print-config's
+ * output loads again. */
+#define CONFIG_MAX_LINE (PATH_MAX + 64)
+
 /* The lines of f into c; name (a path) is what errors call it. */
 static int config_read(config *c, FILE *f, const char *name, char *err,
                        size_t errlen)
 {
-    char line[4096], msg[512];
+    char line[CONFIG_MAX_LINE], msg[512];
     int lineno = 0, rc = 0;
 
     while (fgets(line, sizeof line, f)) {

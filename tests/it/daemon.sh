@@ -64,6 +64,12 @@ check "a good config file and flags combine" sh -c \
     "'$TESSERAD' --config '$T_TMP/good.conf' --tile 32 --print-config |
      grep -q '^threads = 1' && '$TESSERAD' --config '$T_TMP/good.conf' --tile 32 \
      --print-config | grep -q '^tile = 32'"
+# what --print-config writes loads again, even a spool path near PATH_MAX
+# (its quoted line once passed the parser's 4094-byte line limit)
+printf 'spool=%s\n' "$(python3 -c 'print("/s" * 2044)')" >"$T_TMP/long.conf"
+check "--print-config of a long spool path loads again" sh -c \
+    "'$TESSERAD' --config '$T_TMP/long.conf' --print-config >'$T_TMP/dump.conf' &&
+     '$TESSERAD' --config '$T_TMP/dump.conf' --print-config | cmp -s - '$T_TMP/dump.conf'"
 
 # --- 20 clients at once -------------------------------------------------------
 start_daemon || exit 1
