@@ -4,7 +4,8 @@
 #   make demo       install what is missing, build, render the demo scene
 #   make check      install what is missing, build, run every test
 #   make bench      benchmarks (BENCH_QUICK=1 for the short set)
-#   make fuzz       libFuzzer on the protocol decoders (FUZZ_SECONDS=60)
+#   make fuzz       libFuzzer on every parser, FUZZ_SECONDS=60 each
+#                   (FUZZ_TARGETS= picks some; tests/fuzz/README.md)
 #   make install    PREFIX=/usr/local DESTDIR=
 #   make SAN=1 ...  the same with ASan + UBSan, into build-san/
 
@@ -62,8 +63,11 @@ DAEMON_OBJ := $(DAEMON_SRC:%.c=$(B)/%.o)
 PROTO_OBJ  := $(PROTO_SRC:%.c=$(B)/%.o)
 CLIENT_OBJ := $(CLIENT_SRC:%.c=$(B)/%.o)
 
+# libFuzzer harnesses (tools/fuzz/NAME_fuzz.c), corpora in tests/fuzz/NAME/
+FUZZ_TARGETS := proto scene mesh config modbus
+
 BINS := $(B)/tesserad $(B)/tessera $(B)/mkmesh $(B)/tests/exrcheck \
-        $(UNIT_TESTS:%=$(B)/tests/%)
+        $(UNIT_TESTS:%=$(B)/tests/%) $(FUZZ_TARGETS:%=$(B)/tests/fuzz_%)
 
 all: $(BINS)
 
@@ -113,10 +117,12 @@ demo: deps
 	$(MAKE) all
 	sh tools/demo.sh $(B)
 
-# every test against the normal build, then again under ASan + UBSan
+# every test against the normal build (the fuzz corpora replayed too), a
+# few seconds of each fuzzer, then the tests again under ASan + UBSan
 check: deps
 	$(MAKE) all
 	sh tests/run.sh build
+	$(MAKE) fuzz-smoke
 	$(MAKE) bench BENCH_QUICK=1
 	$(MAKE) check-san
 
@@ -134,21 +140,68 @@ bench: deps
 	$(MAKE) all $(B)/bench-probe $(B)/bench-tmsh2pov
 	BENCH_QUICK=$(BENCH_QUICK) sh bench/run.sh $(B)
 
+# --- fuzzing (tools/fuzz/; how to use it: tests/fuzz/README.md) ---------
+# Each harness is built twice: with gcc and -DFUZZ_MAIN into
+# $(B)/tests/fuzz_NAME, a plain program that tests/run.sh runs on the
+# corpus tests/fuzz/NAME/ (so check and check-san replay every seed and
+# regression input), and with clang's libFuzzer, ASan and UBSan into
+# $(B)/fuzz/NAME, from objects of its own in $(B)/fuzz/obj/.
+FUZZ_SRC_proto  := proto/proto.c
+FUZZ_SRC_scene  := tools/fuzz/desc_check.c render/scene.c render/jsonloc.c \
+                   render/shapes.c
+FUZZ_SRC_mesh   := $(FUZZ_SRC_scene)
+FUZZ_SRC_config := daemon/config.c daemon/log.c $(RENDER_SRC)
+FUZZ_SRC_modbus := daemon/modbus.c daemon/log.c
+FUZZ_LIBS_scene  := -ljansson -lm
+FUZZ_LIBS_mesh   := -ljansson -lm
+FUZZ_LIBS_config := $(LIBS_RENDER)
+FUZZ_LIBS_modbus := -lmodbus
+
+FUZZ_PKGS    := clang libclang-rt-dev
+FUZZ_CC      := clang
+FUZZ_SAN     := -fsanitize=address,undefined -fno-sanitize-recover=all \
+                -fno-omit-frame-pointer
+# clang's -Wformat=2 also wants format attributes on va_list helpers
+FUZZ_CFLAGS  := -std=c11 -O1 -g $(WARN) -Wno-format-nonliteral $(FUZZ_SAN) \
+                -fsanitize=fuzzer-no-link -pthread -MMD -MP
+FUZZ_LDFLAGS := $(FUZZ_SAN) -fsanitize=fuzzer -pthread
+FUZZ_SECONDS ?= 60
+FUZZ_SMOKE_SECONDS ?= 3
+
+$(B)/tools/fuzz/%.o: CPPFLAGS += -DFUZZ_MAIN
+
+$(B)/fuzz/obj/%.o: %.c
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) $(CPPFLAGS) $(FUZZ_CFLAGS) -c $< -o $@
+
+define FUZZ_RULES
+$(B)/tests/fuzz_$(1): $(B)/tools/fuzz/$(1)_fuzz.o $(B)/tools/fuzz/main.o \
+                      $(FUZZ_SRC_$(1):%.c=$(B)/%.o)
+	@mkdir -p $$(dir $$@)
+	$$(CC) $$(LDFLAGS) -o $$@ $$^ $(FUZZ_LIBS_$(1))
+$(B)/fuzz/$(1): $(B)/fuzz/obj/tools/fuzz/$(1)_fuzz.o \
+                $(FUZZ_SRC_$(1):%.c=$(B)/fuzz/obj/%.o)
+	$(FUZZ_CC) $(FUZZ_LDFLAGS) -o $$@ $$^ $(FUZZ_LIBS_$(1))
+endef
+$(foreach t,$(FUZZ_TARGETS),$(eval $(call FUZZ_RULES,$(t))))
+
+fuzz-deps:
+	@sh tools/deps.sh $(FUZZ_PKGS)
+
+# each fuzzer for FUZZ_SECONDS on a copy of its corpus in $(B)/fuzz/corpus/
+fuzz: fuzz-deps
+	$(MAKE) $(FUZZ_TARGETS:%=$(B)/fuzz/%)
+	sh tools/fuzz/run.sh $(B) $(FUZZ_SECONDS) $(FUZZ_TARGETS)
+
+# the same for FUZZ_SMOKE_SECONDS each on the repository's corpus alone
+# (make check)
+fuzz-smoke: fuzz-deps
+	$(MAKE) $(FUZZ_TARGETS:%=$(B)/fuzz/%)
+	sh tools/fuzz/run.sh -fresh $(B) $(FUZZ_SMOKE_SECONDS) $(FUZZ_TARGETS)
+
 # Units go to $(PREFIX)/lib/systemd/system (/usr/lib/... with PREFIX=/usr;
 # systemd also reads /usr/local/lib/systemd/system), with ExecStart= naming
 # $(PREFIX)/bin. The example config is not installed over an existing one.
-# libFuzzer on the protocol decoders (clang), FUZZ_SECONDS long
-FUZZ_SECONDS ?= 60
-fuzz:
-	@sh tools/deps.sh clang
-	@mkdir -p $(B)/fuzz-corpus
-	clang -std=c11 -g -O1 -I. -fsanitize=fuzzer,address,undefined \
-	    -o $(B)/proto_fuzz tools/proto_fuzz.c proto/proto.c
-	clang -std=c11 -g -O1 -I. -DPROTO_FUZZ_MAIN -o $(B)/proto_fuzz_main \
-	    tools/proto_fuzz.c proto/proto.c
-	$(B)/proto_fuzz_main -s $(B)/fuzz-corpus
-	$(B)/proto_fuzz -max_len=4096 -max_total_time=$(FUZZ_SECONDS) $(B)/fuzz-corpus
-
 install: all
 	install -d $(DESTDIR)$(PREFIX)/bin
 	install -m 755 $(B)/tesserad $(DESTDIR)$(PREFIX)/bin/tesserad
@@ -172,7 +225,8 @@ install: all
 clean:
 	rm -rf build build-san demo.exr demo.png
 
-.PHONY: all deps demo check check-san bench fuzz install clean
+.PHONY: all deps demo check check-san bench fuzz fuzz-deps fuzz-smoke install \
+        clean
 .SECONDARY:
 
 -include $(shell find $(B) -name '*.d' 2>/dev/null)

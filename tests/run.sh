@@ -1,6 +1,7 @@
 #!/bin/sh
 # run.sh BUILD_DIR -- runs every test against the binaries in BUILD_DIR:
-# the unit tests (build/tests/test_*), then the black-box tests in tests/it/
+# the unit tests (build/tests/test_*), the replay of the fuzz corpora
+# (build/tests/fuzz_*), then the black-box tests in tests/it/
 # that drive the real programs. Prints each suite's line and a total.
 set -u
 B=${1:-build}
@@ -29,6 +30,12 @@ for t in "$B"/tests/test_*; do
         test_scene) run test_scene "$t" tests/bad-scenes ;;
         *) run "$(basename "$t")" "$t" ;;
     esac
+done
+# the fuzz harnesses' plain builds replay their corpora (tests/fuzz/)
+for t in "$B"/tests/fuzz_*; do
+    [ -x "$t" ] || continue
+    name=$(basename "$t")
+    run "$name" "$t" "tests/fuzz/${name#fuzz_}"
 done
 for t in tests/it/*.sh; do
     [ -f "$t" ] || continue

@@ -9,13 +9,12 @@
  * (except the extensible HELLO, HELLO_OK and ERROR, whose trailing bytes
  * are dropped); a broken promise aborts, which the fuzzer reports.
  *
- * Build with clang (libFuzzer):
- *   clang -std=c11 -g -O1 -I. -fsanitize=fuzzer,address,undefined \
- *         -o proto_fuzz tools/proto_fuzz.c proto/proto.c
- *   ./proto_fuzz -max_len=4096 corpus/
- * Without libFuzzer, -DPROTO_FUZZ_MAIN adds a main that runs the target on
- * each file named (a crash reproducer, or a corpus) and, with -s DIR, writes
- * a few valid frames into DIR as seeds.
+ * Corpus: tests/fuzz/proto/ (written by -s, see below). Run it with
+ * `make fuzz` (or `make fuzz FUZZ_TARGETS=proto`), or by hand:
+ *   ./build/fuzz/proto -max_len=4096 build/fuzz/corpus/proto
+ * With -DFUZZ_MAIN and tools/fuzz/main.c it is a plain program
+ * (build/tests/fuzz_proto) that replays files, or with -s DIR writes a few
+ * valid frames into DIR as seeds.
  */
 #include <stdint.h>
 #include <stdio.h>
@@ -23,8 +22,7 @@
 #include <string.h>
 
 #include "proto/proto.h"
-
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
+#include "tools/fuzz/fuzz.h"
 
 static const uint16_t fuzz_types[] = {
     PROTO_HELLO, PROTO_PING, PROTO_SUBMIT, PROTO_DATA, PROTO_SUBMIT_END,
@@ -120,56 +118,12 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     return 0;
 }
 
-#ifdef PROTO_FUZZ_MAIN
-
-static int run_file(const char *path)
-{
-    FILE *f = fopen(path, "rb");
-    uint8_t *buf = NULL;
-    size_t len = 0, cap = 0, n;
-
-    if (!f) {
-        perror(path);
-        return -1;
-    }
-    for (;;) {
-        if (cap - len < 65536) {
-            uint8_t *nb = realloc(buf, cap + 65536);
-
-            if (!nb) {
-                fclose(f);
-                free(buf);
-                return -1;
-            }
-            buf = nb;
-            cap += 65536;
-        }
-        n = fread(buf + len, 1, cap - len, f);
-        if (n == 0)
-            break;
-        len += n;
-    }
-    fclose(f);
-    /* An exactly-sized copy, so ASan sees reads past the end. */
-    {
-        uint8_t *exact = malloc(len ? len : 1);
-
-        if (exact) {
-            memcpy(exact, buf, len);
-            LLVMFuzzerTestOneInput(exact, len);
-            free(exact);
-        }
-    }
-    free(buf);
-    return 0;
-}
+#ifdef FUZZ_MAIN
 
 static int write_seed(const char *dir, const char *name, const proto_msg *m)
 {
-    char path[4096];
     proto_buf b;
     proto_err err;
-    FILE *f;
     int rc = -1;
 
     proto_buf_init(&b, 0);
@@ -177,22 +131,13 @@ static int write_seed(const char *dir, const char *name, const proto_msg *m)
         fprintf(stderr, "seed %s: %s\n", name, err.msg);
         goto fail;
     }
-    snprintf(path, sizeof path, "%s/%s", dir, name);
-    if (!(f = fopen(path, "wb"))) {
-        perror(path);
-        goto fail;
-    }
-    if (fwrite(proto_buf_pending(&b), 1, proto_buf_size(&b), f) ==
-        proto_buf_size(&b))
-        rc = 0;
-    if (fclose(f) != 0)
-        rc = -1;
+    rc = fuzz_write(dir, name, proto_buf_pending(&b), proto_buf_size(&b));
 fail:
     proto_buf_free(&b);
     return rc;
 }
 
-static int write_seeds(const char *dir)
+int fuzz_seeds(const char *dir)
 {
     static const uint8_t bytes[] = { 1, 2, 3, 4, 5, 6, 7, 8 };
     proto_job_info job;
@@ -247,23 +192,7 @@ static int write_seeds(const char *dir)
     m.u.error.code = PROTO_E_BAD_SCENE;
     m.u.error.message = proto_str_from("scene.json:1:1: expected an object");
     rc |= write_seed(dir, "error", &m);
-    return rc;
-}
-
-int main(int argc, char **argv)
-{
-    int i, rc = 0;
-
-    if (argc == 3 && strcmp(argv[1], "-s") == 0)
-        return write_seeds(argv[2]) ? 1 : 0;
-    if (argc < 2) {
-        fprintf(stderr, "usage: proto_fuzz FILE...  |  proto_fuzz -s DIR\n");
-        return 2;
-    }
-    for (i = 1; i < argc; i++)
-        if (run_file(argv[i]) < 0)
-            rc = 1;
-    return rc;
+    return rc ? -1 : 0;
 }
 
 #endif
