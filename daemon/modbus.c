@@ -10,14 +10,17 @@
  * checked request reaches libmodbus:
  *  - modbus_reply() answers reads and coil writes from a mapping filled
  *    from one jobs_counts_get() snapshot just before it;
- *  - modbus_reply_exception() answers everything refused here: function
- *    codes the map does not use (libmodbus would answer 0x11 with its
- *    version, and delays an "illegal function" by the response timeout),
- *    bad quantities (also delayed by libmodbus), writes while
- *    modbus_writes = 0, unit ids other than 0, 1 and 255.
- * Both send with send() on the context's socket, which is set to the
- * connection right before; a reply that does not fit the socket buffer at
- * once (a peer that does not read its answers) closes the connection.
+ *  - an exception reply built here (modbus_srv_exception) answers
+ *    everything refused here: function codes the map does not use
+ *    (libmodbus would answer 0x11 with its version, and delays an
+ *    "illegal function" by the response timeout), bad quantities (also
+ *    delayed by libmodbus), writes while modbus_writes = 0, unit ids other
+ *    than 0, 1 and 255. Not modbus_reply_exception(): it adds 0x80 to the
+ *    function code, which wraps for codes of 0x80 and up.
+ * Both are sent with send() on the connection (libmodbus on the context's
+ * socket, which is set to it right before); a reply that does not fit the
+ * socket buffer at once (a peer that does not read its answers) closes the
+ * connection.
  *
  * The render path never waits for this thread: it only takes the job
  * table's lock for a snapshot (jobs.h), and changes the queue through
@@ -205,11 +208,38 @@ static void mb_fill(int64_t now)
 
 /* --- requests ---------------------------------------------------------- */
 
-/* What a whole request (frame of len bytes, header checked) must get
- * instead of modbus_reply(): 0 when it may go to modbus_reply, else the
- * exception code. libmodbus's own checks on what passes here (the address
- * range, a coil value) answer at once. */
-static int mb_refusal(const uint8_t *req, size_t len)
+size_t modbus_srv_frame_size(const uint8_t *hdr, const char **why)
+{
+    unsigned proto = (unsigned)hdr[2] << 8 | hdr[3];
+    unsigned len = (unsigned)hdr[4] << 8 | hdr[5];
+
+    if (proto != 0) {
+        *why = "protocol id is not 0";
+        return 0;
+    }
+    /* unit id + function code at least, a 253-byte PDU at most */
+    if (len < 2 || len > MODBUS_SRV_MAX_FRAME - MB_HEADER + 1) {
+        *why = "bad MBAP length";
+        return 0;
+    }
+    return MB_HEADER - 1 + len;
+}
+
+size_t modbus_srv_exception(const uint8_t *req, int exc, uint8_t *rsp)
+{
+    memcpy(rsp, req, 2);                    /* transaction id */
+    rsp[2] = rsp[3] = 0;                    /* protocol id */
+    rsp[4] = 0;
+    rsp[5] = 3;                             /* unit, function, code */
+    rsp[6] = req[6];
+    rsp[7] = req[7] | 0x80;
+    rsp[8] = (uint8_t)exc;
+    return MODBUS_SRV_EXCEPTION_SIZE;
+}
+
+/* libmodbus's own checks on what passes here (the address range, a coil
+ * value) answer at once. */
+int modbus_srv_refusal(const uint8_t *req, size_t len, int writes)
 {
     size_t pdu = len - MB_HEADER;           /* function code + data */
     uint8_t unit = req[6], fc = req[7];
@@ -228,13 +258,13 @@ static int mb_refusal(const uint8_t *req, size_t len)
             return MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE;
         return 0;
     case MODBUS_FC_WRITE_SINGLE_COIL:
-        if (!atomic_load(&M.writes))
+        if (!writes)
             return MODBUS_EXCEPTION_ILLEGAL_FUNCTION;
         if (pdu != 5 || (qty != 0 && qty != 0xFF00))
             return MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE;
         return 0;
     case MODBUS_FC_WRITE_MULTIPLE_COILS:
-        if (!atomic_load(&M.writes))
+        if (!writes)
             return MODBUS_EXCEPTION_ILLEGAL_FUNCTION;
         if (pdu < 6 || qty < 1 || qty > MODBUS_MAX_WRITE_BITS ||
             req[12] != (qty + 7) / 8 || pdu != 6u + req[12])
@@ -249,12 +279,17 @@ static int mb_refusal(const uint8_t *req, size_t len)
  * could not be sent whole (the caller closes). */
 static int mb_answer(mb_conn *c, int64_t now)
 {
-    int exc = mb_refusal(c->buf, c->need);
+    int exc = modbus_srv_refusal(c->buf, c->need, atomic_load(&M.writes));
     int rc;
 
     modbus_set_socket(M.ctx, c->fd);
     if (exc) {
-        rc = modbus_reply_exception(M.ctx, c->buf, (unsigned)exc);
+        uint8_t rsp[MODBUS_SRV_EXCEPTION_SIZE];
+        size_t n = modbus_srv_exception(c->buf, exc, rsp);
+        ssize_t sent = send(c->fd, rsp, n, MSG_NOSIGNAL);
+        if (sent >= 0 && (size_t)sent != n)
+            errno = EMSGSIZE;
+        rc = sent >= 0 && (size_t)sent == n ? (int)n : -1;
     } else {
         mb_fill(now);
         uint8_t paused = M.map->tab_bits[COIL_PAUSED];
@@ -314,19 +349,14 @@ static void mb_conn_readable(mb_conn *c, int64_t now)
         if (c->have < c->need)
             continue;
         if (c->state == MB_HEADER_WAIT) {
-            unsigned proto = (unsigned)c->buf[2] << 8 | c->buf[3];
-            unsigned len = (unsigned)c->buf[4] << 8 | c->buf[5];
-            if (proto != 0) {
-                mb_conn_close(c, "protocol id is not 0");
-                return;
-            }
-            /* unit id + function code at least, a 253-byte PDU at most */
-            if (len < 2 || len > MODBUS_SRV_MAX_FRAME - MB_HEADER + 1) {
-                mb_conn_close(c, "bad MBAP length");
+            const char *why;
+            size_t need = modbus_srv_frame_size(c->buf, &why);
+            if (need == 0) {
+                mb_conn_close(c, why);
                 return;
             }
             c->state = MB_BODY_WAIT;
-            c->need = MB_HEADER - 1 + len;
+            c->need = need;
             continue;
         }
         c->last_ms = now;
@@ -504,8 +534,8 @@ int modbus_start(const config *cfg, int listen_fd, char *err, size_t errlen)
     M.wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
     /* the context only formats replies and sends them on a socket we set;
      * it never connects. A tiny response timeout: should a request that
-     * libmodbus answers with a flush slip past mb_refusal, it costs 1 us,
-     * not 0.5 s. */
+     * libmodbus answers with a flush slip past modbus_srv_refusal, it
+     * costs 1 us, not 0.5 s. */
     M.ctx = modbus_new_tcp("127.0.0.1", MODBUS_TCP_DEFAULT_PORT);
     M.map = modbus_mapping_new_start_address(0, COIL_COUNT, 0, DI_COUNT, 0, 0,
                                              0, IR_COUNT);
