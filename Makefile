@@ -147,7 +147,7 @@ bench: deps
 # regression input), and with clang's libFuzzer, ASan and UBSan into
 # $(B)/fuzz/NAME, from objects of its own in $(B)/fuzz/obj/.
 FUZZ_SRC_proto  := proto/proto.c
-FUZZ_SRC_scene  := tools/fuzz/desc_check.c render/scene.c render/jsonloc.c \
+FUZZ_SRC_scene  := tools/fuzz/desc_check.c render/scene.c render/jsonloc.c render/meshfile.c \
                    render/shapes.c
 FUZZ_SRC_mesh   := $(FUZZ_SRC_scene)
 FUZZ_SRC_config := daemon/config.c daemon/log.c $(RENDER_SRC)
