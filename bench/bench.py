@@ -375,17 +375,18 @@ class Bench:
             scene='%dx%d, 1 spp; mesh: %s' % (w, h, os.path.basename(mjs)),
             rows=rows)
 
-    def daemon(self):
-        sph = os.path.join(ROOT, 'scenes', 'spheres.json')
-        fig3 = os.path.join(ROOT, 'scenes', 'fig3.json')
-        d = tempfile.mkdtemp(prefix='daemon.', dir=self.tmp)
+    def start_tesserad(self, d, extra=(), log_level='warn'):
+        """Starts tesserad on loopback with its spool, socket and log in d;
+        returns (process, TCP address or None if it did not start, socket
+        path)."""
         sock = os.path.join(d, 'tesserad.sock')
-        dlog = open(os.path.join(d, 'tesserad.log'), 'wb')
         dout = os.path.join(d, 'tesserad.out')
-        with open(dout, 'wb') as o:
+        with open(dout, 'wb') as o, \
+                open(os.path.join(d, 'tesserad.log'), 'wb') as dlog:
             p = subprocess.Popen(
-                [self.tesserad, '--listen', '127.0.0.1:0', '--socket', sock,
-                 '--spool', os.path.join(d, 'spool'), '--log-level', 'warn'],
+                [self.tesserad] + list(extra) +
+                ['--listen', '127.0.0.1:0', '--socket', sock, '--spool',
+                 os.path.join(d, 'spool'), '--log-level', log_level],
                 stdout=o, stderr=dlog)
         addr = None
         for _ in range(200):
@@ -397,6 +398,13 @@ class Bench:
             if p.poll() is not None:
                 break
             time.sleep(0.05)
+        return p, addr, sock
+
+    def daemon(self):
+        sph = os.path.join(ROOT, 'scenes', 'spheres.json')
+        fig3 = os.path.join(ROOT, 'scenes', 'fig3.json')
+        d = tempfile.mkdtemp(prefix='daemon.', dir=self.tmp)
+        p, addr, sock = self.start_tesserad(d)
         res = {}
         try:
             if not addr:
@@ -416,7 +424,6 @@ class Bench:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-            dlog.close()
             self.res['daemon'] = res
             shutil.rmtree(os.path.join(d, 'spool'), ignore_errors=True)
 
@@ -511,27 +518,10 @@ class Bench:
         send: it used to scan every tile on each pass), and the daemon's
         memory under the attacks of tests/it/bounds.py."""
         d = tempfile.mkdtemp(prefix='bounds.', dir=self.tmp)
-        sock = os.path.join(d, 'tesserad.sock')
-        dout = os.path.join(d, 'tesserad.out')
         conf = os.path.join(d, 'bounds.conf')
         with open(conf, 'w') as f:
             f.write('max_connections = 400\nmax_connections_per_owner = 300\n')
-        with open(dout, 'wb') as o, \
-                open(os.path.join(d, 'tesserad.log'), 'wb') as dlog:
-            p = subprocess.Popen(
-                [self.tesserad, '--config', conf, '--listen', '127.0.0.1:0',
-                 '--socket', sock, '--spool', os.path.join(d, 'spool'),
-                 '--log-level', 'info'], stdout=o, stderr=dlog)
-        addr = None
-        for _ in range(200):
-            with open(dout) as f:
-                m = re.search(r'listening on (\S+)', f.read())
-            if m:
-                addr = m.group(1)
-                break
-            if p.poll() is not None:
-                break
-            time.sleep(0.05)
+        p, addr, sock = self.start_tesserad(d, ['--config', conf], 'info')
         res = {}
         try:
             if not addr:

@@ -31,15 +31,20 @@ jget() {
 # Ended jobs hold no descriptor (their tile logs are opened when read), so
 # the daemon serves job 300 as it served job 1, and again after a restart.
 D_SPOOL=$T_TMP/spool-fds
-(
-    ulimit -n 256 || exit 1
-    start_daemon --threads 1 || exit 1
-    echo "$D_PID $D_ADDR" >"$T_TMP/fds.daemon"
-    wait "$D_PID"
-) &
-FDS_SH=$!
-wait_grep . "$T_TMP/fds.daemon" || fail "daemon with 256 descriptors did not start"
-read -r D_PID D_ADDR <"$T_TMP/fds.daemon"
+# start_fds_daemon NAME: the daemon under `ulimit -n 256`, in a subshell
+# ($FDS_SH) that says its pid and address in $T_TMP/NAME
+start_fds_daemon() {
+    (
+        ulimit -n 256 || exit 1
+        start_daemon --threads 1 || exit 1
+        echo "$D_PID $D_ADDR" >"$T_TMP/$1"
+        wait "$D_PID"
+    ) &
+    FDS_SH=$!
+    wait_grep . "$T_TMP/$1" || fail "the daemon with 256 descriptors did not start"
+    read -r D_PID D_ADDR <"$T_TMP/$1"
+}
+start_fds_daemon fds.daemon
 TESSERA_SERVER=$T_TMP/tesserad.sock; export TESSERA_SERVER
 check "the daemon runs with a limit of 256 descriptors" sh -c \
     "grep -q '^Max open files *256 ' /proc/$D_PID/limits"
@@ -58,15 +63,7 @@ check "fetch job 1 of 300 (its log opened on demand)" \
     "$TESSERA" -q fetch 1 -o "$T_TMP/f1.exr"
 check "job 1 fetched is the image job 300 wrote" cmp "$T_TMP/f1.exr" "$T_TMP/t.exr"
 kill "$D_PID"; wait "$FDS_SH"
-(
-    ulimit -n 256 || exit 1
-    start_daemon --threads 1 || exit 1
-    echo "$D_PID $D_ADDR" >"$T_TMP/fds.daemon2"
-    wait "$D_PID"
-) &
-FDS_SH=$!
-wait_grep . "$T_TMP/fds.daemon2" || fail "restart with 256 descriptors"
-read -r D_PID D_ADDR <"$T_TMP/fds.daemon2"
+start_fds_daemon fds.daemon2
 _fds=$(daemon_fds)
 check "after a restart, 300 recovered jobs hold no descriptor ($_fds open)" \
     test "$_fds" -lt 64
@@ -196,7 +193,7 @@ check_fails "a scene bigger than the whole budget is refused at once (LIMIT)" 69
 # preempted: A (running, held) loses its scene to B of a higher priority,
 # and builds it again when its turn comes; the budget holds throughout
 hold_queue
-A=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 320 --height 180 --detach)
+A=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 1280 --height 720 --spp 4 --detach)
 step_queue
 _i=0
 while [ "$(jget "$A" tiles_done)" = 0 ] && [ $_i -lt 400 ]; do
@@ -212,7 +209,7 @@ check "A's scene was dropped to make room for B's" \
     grep -q "job $A: its scene (~29 MiB) is dropped to make room for job $B's" "$D_LOG"
 check "A's image is the one-shot's all the same" sh -c \
     "'$TESSERA' -q fetch $A -o '$T_TMP/ra.exr' &&
-     '$TESSERAD' render '$T_TMP/rock.json' --width 320 --height 180 -o '$T_TMP/ra-ref.exr' -q &&
+     '$TESSERAD' render '$T_TMP/rock.json' --width 1280 --height 720 --spp 4 -o '$T_TMP/ra-ref.exr' -q &&
      '$EXRCHECK' same '$T_TMP/ra.exr' '$T_TMP/ra-ref.exr'"
 check "built scenes never passed the budget (the log's account)" sh -c \
     "grep 'scenes in memory' '$D_LOG' | sed 's/.*scenes in memory ~\([0-9]*\) of \([0-9]*\) MiB.*/\1 \2/' |
