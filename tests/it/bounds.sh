@@ -193,22 +193,22 @@ check_fails "a scene bigger than the whole budget is refused at once (LIMIT)" 69
 # preempted: A (running, held) loses its scene to B of a higher priority,
 # and builds it again when its turn comes; the budget holds throughout
 hold_queue
-A=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 1280 --height 720 --spp 4 --detach)
+JA=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 1280 --height 720 --spp 4 --detach)
 step_queue
 _i=0
-while [ "$(jget "$A" tiles_done)" = 0 ] && [ $_i -lt 400 ]; do
+while [ "$(jget "$JA" tiles_done)" = 0 ] && [ $_i -lt 400 ]; do
     step_queue; _i=$((_i + 1)); done
-_st=$(jget "$A" state); _d=$(jget "$A" tiles_done); _t=$(jget "$A" tiles_total)
+_st=$(jget "$JA" state); _d=$(jget "$JA" tiles_done); _t=$(jget "$JA" tiles_total)
 check "job A runs, held with tiles left ($_st, $_d of $_t)" sh -c \
     "[ '$_st' = running ] && [ '$_d' -lt '$_t' ]"
-B=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 320 --height 180 --priority 10 --detach)
+JB=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 320 --height 180 --priority 10 --detach)
 release_queue
-check "B of a higher priority is done" "$TESSERA" wait "$B"
-check "A is done too" "$TESSERA" wait "$A"
+check "B of a higher priority is done" "$TESSERA" wait "$JB"
+check "A is done too" "$TESSERA" wait "$JA"
 check "A's scene was dropped to make room for B's" \
-    grep -q "job $A: its scene (~29 MiB) is dropped to make room for job $B's" "$D_LOG"
+    grep -q "job $JA: its scene (~29 MiB) is dropped to make room for job $JB's" "$D_LOG"
 check "A's image is the one-shot's all the same" sh -c \
-    "'$TESSERA' -q fetch $A -o '$T_TMP/ra.exr' &&
+    "'$TESSERA' -q fetch $JA -o '$T_TMP/ra.exr' &&
      '$TESSERAD' render '$T_TMP/rock.json' --width 1280 --height 720 --spp 4 -o '$T_TMP/ra-ref.exr' -q &&
      '$EXRCHECK' same '$T_TMP/ra.exr' '$T_TMP/ra-ref.exr'"
 check "built scenes never passed the budget (the log's account)" sh -c \
@@ -218,19 +218,19 @@ stop_daemon
 # blocked: B cannot build beside A's scene while A's one long tile renders
 # (two workers); it waits, saying so, and goes on once A's scene is gone
 start_daemon --scene-memory 40 --threads 2 || { fail "daemon start"; finish bounds; exit 1; }
-A=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 512 --height 512 --spp 256 --tile 512 --detach)
+JA=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 512 --height 512 --spp 256 --tile 512 --detach)
 _i=0
-while [ "$(jget "$A" state)" != running ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
-B=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 64 --height 48 --detach)
+while [ "$(jget "$JA" state)" != running ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
+JB=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 64 --height 48 --detach)
 _i=0
-while [ "$(jget "$B" state)" != blocked ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
-check "B waits for scene memory: blocked" test "$(jget "$B" state)" = blocked
-_st=$(jget "$A" state); _d=$(jget "$A" tiles_done)
+while [ "$(jget "$JB" state)" != blocked ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
+check "B waits for scene memory: blocked" test "$(jget "$JB" state)" = blocked
+_st=$(jget "$JA" state); _d=$(jget "$JA" tiles_done)
 check "... while A's only tile was still rendering ($_st, $_d tiles)" sh -c \
     "[ '$_st' = running ] && [ '$_d' = 0 ]"
-check "... saying why" sh -c "'$TESSERA' status $B | grep -q 'waits for scene memory: its scene needs ~29 MiB'"
-check "cancel A" "$TESSERA" -q cancel "$A"
-check "B goes on once A's scene is gone, to its end" "$TESSERA" wait "$B"
+check "... saying why" sh -c "'$TESSERA' status $JB | grep -q 'waits for scene memory: its scene needs ~29 MiB'"
+check "cancel A" "$TESSERA" -q cancel "$JA"
+check "B goes on once A's scene is gone, to its end" "$TESSERA" wait "$JB"
 stop_daemon
 unset D_SPOOL
 
