@@ -124,3 +124,65 @@ step_queue() {
     kill -USR2 "$D_PID" && wait_log "queue resumed" $((_r + 1)) &&
         kill -USR1 "$D_PID" && wait_log "queue paused" $((_p + 1))
 }
+
+# wait_until TRIES CMD...: until CMD succeeds, TRIES polls 25 ms apart at
+# most (800 is 20 s). For a state that comes on its own; a test never
+# sleeps and then assumes it came.
+wait_until() {
+    _wu_n=$1; shift
+    _wu_i=0
+    while [ $_wu_i -lt "$_wu_n" ]; do
+        "$@" 2>/dev/null && return 0
+        sleep 0.025
+        _wu_i=$((_wu_i + 1))
+    done
+    return 1
+}
+
+# step_until CMD...: with the queue held, steps it (step_queue) until CMD
+# succeeds, 100 steps at most; T_STEPS says how many it took. CMD should
+# poll for a while itself (the tiles taken in a step finish on their own),
+# e.g. daemon.sh's wait_tiles_for JOB 1 40.
+step_until() {
+    T_STEPS=0
+    while [ "$T_STEPS" -lt 100 ]; do
+        step_queue || return 1
+        T_STEPS=$((T_STEPS + 1))
+        "$@" && return 0
+    done
+    return 1
+}
+
+# cpu_ticks PID: the process's user + system time, in clock ticks
+# (/proc/PID/stat fields 14 and 15, counted after the command's name)
+cpu_ticks() {
+    sed 's/^.*) //' "/proc/$1/stat" 2>/dev/null | awk '{ print $12 + $13 }'
+}
+
+# wait_cpu PID TICKS: until the process has used TICKS more clock ticks of
+# CPU than now (a worker is in a tile: rendering is what burns it), 30 s
+# at most
+wait_cpu() {
+    _wc_0=$(cpu_ticks "$1")
+    [ -n "$_wc_0" ] || return 1
+    _wc_i=0
+    while [ $_wc_i -lt 1200 ]; do
+        [ "$(cpu_ticks "$1")" -ge $((_wc_0 + $2)) ] 2>/dev/null && return 0
+        kill -0 "$1" 2>/dev/null || return 1
+        sleep 0.025
+        _wc_i=$((_wc_i + 1))
+    done
+    return 1
+}
+
+# stop_daemon_within SECONDS [SIGNAL]: stop_daemon, with a watchdog that
+# SIGKILLs the daemon after SECONDS (a hang guard, not a measurement:
+# D_STATUS is then 137, never 0)
+stop_daemon_within() {
+    _sd_s=$1; shift
+    ( sleep "$_sd_s"; kill -9 "$D_PID" 2>/dev/null ) &
+    _sd_w=$!
+    stop_daemon "$@"
+    kill "$_sd_w" 2>/dev/null
+    wait "$_sd_w" 2>/dev/null
+}
