@@ -36,7 +36,7 @@ submit_bg() {
     "$TESSERA" --json submit "$@" >"$_out" 2>/dev/null &
     SUB_PID=$!
     _i=0
-    while ! grep -q '"job"' "$_out" 2>/dev/null && [ $_i -lt 200 ]; do
+    while ! grep -q '"job"' "$_out" 2>/dev/null && [ $_i -lt 800 ]; do
         sleep 0.025; _i=$((_i + 1)); done
     eval "$_var=\$(python3 -c 'import json,sys
 for l in open(sys.argv[1]):
@@ -139,17 +139,28 @@ check "an intact job still fetches" "$TESSERA" -q fetch 5 -o "$T_TMP/dj5.exr"
 stop_daemon
 
 # --- cancel, priorities, list and status (one worker: a clear order) --------
+# The queue is held from before A is submitted until C is raised, and
+# stepped until A has a tile: A is running, part way, when B and C queue
+# behind it and C is raised; once released the one worker takes C first.
 D_SPOOL=$T_TMP/spool2
 start_daemon --threads 1 || exit 1
+check "the queue is held" hold_queue
 # shellcheck disable=SC2086
 a=$("$TESSERA" submit $SLOW -o "$T_TMP/a.exr" -q --detach --label A)
+step_until wait_tiles_for "$a" 1 40
+ast=$(jget "$a" state); adone=$(jget "$a" tiles_done); an=$(jget "$a" tiles_total)
+check "A is part way after $T_STEPS steps of the queue ($ast, $adone of $an)" \
+    sh -c "[ '$ast' = running ] && [ '$adone' -ge 1 ] && [ '$adone' -lt '$an' ]"
 b=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/b.exr" -q --detach --label B)
 c=$("$TESSERA" submit scenes/fig3.json --width 160 --height 90 -o "$T_TMP/c.exr" -q --detach --label C)
 check "-q --detach prints job ids" sh -c "[ -n '$a' ] && [ -n '$b' ] && [ -n '$c' ] && [ '$a' != '$b' ]"
-st=$(jget "$c" state)
-check "a queued job reports queued ($st)" [ "$st" = queued ]
+st=$(jget "$c" state); bst=$(jget "$b" state)
+check "a queued job reports queued (B $bst, C $st)" sh -c "[ '$st' = queued ] && [ '$bst' = queued ]"
 check "priority change is accepted" "$TESSERA" priority "$c" 10
 check "status shows the new priority" sh -c "'$TESSERA' --json status $c | grep -q '\"priority\":10'"
+adone2=$(jget "$a" tiles_done)
+check "A is still part way when C is raised ($adone2 of $an)" [ "$adone2" -lt "$an" ]
+check "the queue is released" release_queue
 check "wait for C" "$TESSERA" wait "$c"
 check "wait for A" "$TESSERA" wait "$a"
 check "wait for B" "$TESSERA" wait "$b"
@@ -160,12 +171,18 @@ check "A finished before B (same priority: submission order)" [ "$fa" -lt "$fb" 
 check "fetch A: bit-identical to the one-shot" sh -c \
     "'$TESSERA' fetch $a -o '$T_TMP/af.exr' -q && '$EXRCHECK' same '$T_TMP/af.exr' '$T_TMP/slow-ref.exr'"
 
+# D is held part way, as A was, and cancelled while it is running
+check "the queue is held" hold_queue
 # shellcheck disable=SC2086
 d=$("$TESSERA" submit $SLOW -o "$T_TMP/d.exr" -q --detach --label D)
-check "D started" wait_tiles "$d" 2
+step_until wait_tiles_for "$d" 1 40
+dst=$(jget "$d" state); ddone=$(jget "$d" tiles_done); dn=$(jget "$d" tiles_total)
+check "D is running, part way, after $T_STEPS steps ($dst, $ddone of $dn)" \
+    sh -c "[ '$dst' = running ] && [ '$ddone' -ge 1 ] && [ '$ddone' -lt '$dn' ]"
 check "cancel a running job" "$TESSERA" cancel "$d"
 check "status says cancelled" sh -c "[ \"\$('$TESSERA' --json status $d | python3 -c \
     'import json,sys; print(json.load(sys.stdin)[\"state\"])')\" = cancelled ]"
+check "the queue is released" release_queue
 check_fails "wait on a cancelled job exits 2" 2 "cancel" "$TESSERA" wait "$d"
 check_fails "cancel it again: already cancelled" 65 "already cancelled" "$TESSERA" cancel "$d"
 check "a cancelled job's upload leaves the job" sh -c "[ ! -e '$D_SPOOL/jobs/$d/upload' ]"
@@ -193,9 +210,24 @@ check "the job outlived its client, unfinished ($kst, $kdone tiles)" \
 check "the queue is released" release_queue
 check "fetch after the client died: complete and bit-identical" sh -c \
     "'$TESSERA' fetch $k -o '$T_TMP/kf.exr' -q && '$EXRCHECK' same '$T_TMP/kf.exr' '$T_TMP/slow-ref.exr'"
-check "fetch during rendering works too" sh -c \
-    "j=\$('$TESSERA' submit $SLOW -o '$T_TMP/x.exr' -q --detach) &&
-     '$TESSERA' fetch \$j -o '$T_TMP/xf.exr' -q && '$EXRCHECK' same '$T_TMP/xf.exr' '$T_TMP/slow-ref.exr'"
+# a fetch that attaches while the job is held part way: it streams what is
+# done, then the rest as the job renders once released
+check "the queue is held" hold_queue
+# shellcheck disable=SC2086
+x=$("$TESSERA" submit $SLOW -o "$T_TMP/x.exr" -q --detach)
+step_until wait_tiles_for "$x" 1 40
+na=$(grep -c ": attached to job $x\$" "$D_LOG")
+"$TESSERA" fetch "$x" -o "$T_TMP/xf.exr" -q 2>"$T_TMP/xf.err" &
+fp=$!
+check "the fetch attaches" wait_log ": attached to job $x\$" $((na + 1))
+xst=$(jget "$x" state); xdone=$(jget "$x" tiles_done); xn=$(jget "$x" tiles_total)
+check "... while the job is rendering, part way ($xst, $xdone of $xn)" \
+    sh -c "[ '$xst' = running ] && [ '$xdone' -ge 1 ] && [ '$xdone' -lt '$xn' ]"
+check "the queue is released" release_queue
+wait $fp
+frc=$?
+check "fetch during rendering works too (exit $frc)" sh -c \
+    "[ $frc -eq 0 ] && '$EXRCHECK' same '$T_TMP/xf.exr' '$T_TMP/slow-ref.exr'"
 stop_daemon
 check "SIGTERM: the daemon exits 0" [ "$D_STATUS" -eq 0 ]
 
@@ -253,49 +285,71 @@ check "killed mid-render: bit-identical" sh -c \
 check "killed while queued: bit-identical" sh -c \
     "'$TESSERA' fetch $j3 -o '$T_TMP/j3f.exr' -q && '$EXRCHECK' same '$T_TMP/j3f.exr' '$T_TMP/small-ref.exr'"
 
-# a client streaming through the kill resumes on its own
+# a client streaming through the kill resumes on its own. The queue is held
+# and stepped until the job has a tile: the kill comes while it is part way
+# and its client is streaming it (the daemon that comes back is not held).
+check "the queue is held" hold_queue
 # shellcheck disable=SC2086
 submit_bg "$T_TMP/r.json" r $SLOW -o "$T_TMP/r.exr"
 rp=$SUB_PID
-wait_tiles "$r" 10
+step_until wait_tiles_for "$r" 1 40
+rst=$(jget "$r" state); rdone=$(jget "$r" tiles_done); rn=$(jget "$r" tiles_total)
+check "the streamed job is part way when the daemon is killed ($rst, $rdone of $rn)" \
+    sh -c "[ '$rst' = running ] && [ '$rdone' -ge 1 ] && [ '$rdone' -lt '$rn' ]"
+check "... and its client is still streaming" kill -0 "$rp"
 stop_daemon KILL
-sleep 0.5
 D_LISTEN=$D_ADDR start_daemon --threads 1 || exit 1
 wait $rp
-check "a client streaming through a daemon kill finishes its file" [ $? -eq 0 ]
+rrc=$?
+check "a client streaming through a daemon kill finishes its file (exit $rrc)" [ "$rrc" -eq 0 ]
 check "... bit-identical" "$EXRCHECK" same "$T_TMP/r.exr" "$T_TMP/slow-ref.exr"
 stop_daemon
 
 # SIGTERM in the middle of a very long tile: the daemon stops at once
-# (the tile is dropped and rendered again later), the job stays
+# (the tile is dropped and rendered again later), the job stays. The
+# worker is inside the tile once the job runs and the daemon has used
+# CPU time since (rendering is all that burns it); the watchdog is a hang
+# guard: the tile alone takes minutes.
 D_SPOOL=$T_TMP/spool5
 start_daemon --threads 1 || exit 1
 h=$("$TESSERA" submit scenes/spheres.json --spp 4096 --tile 512 -q --detach)
-_i=0
-while [ "$(jget "$h" state)" != running ] && [ $_i -lt 200 ]; do sleep 0.05; _i=$((_i + 1)); done
-sleep 0.3
-( sleep 10; kill -9 "$D_PID" 2>/dev/null ) &
-watchdog=$!
-stop_daemon
-kill $watchdog 2>/dev/null
-check "SIGTERM during a long tile: a clean exit, not the 10 s watchdog" [ "$D_STATUS" -eq 0 ]
+job_is() { [ "$(jget "$1" state)" = "$2" ]; }
+in_tile() { wait_until 800 job_is "$1" running && wait_cpu "$D_PID" 20; }
+check "the long job runs, a worker in its tile" in_tile "$h"
+hst=$(jget "$h" state); hdone=$(jget "$h" tiles_done); hn=$(jget "$h" tiles_total)
+check "... which is not done when SIGTERM comes ($hst, $hdone of $hn tiles)" \
+    sh -c "[ '$hst' = running ] && [ '$hdone' -lt '$hn' ]"
+stop_daemon_within 30
+check "SIGTERM during a long tile: a clean exit, not the 30 s watchdog ($D_STATUS)" \
+    [ "$D_STATUS" -eq 0 ]
 start_daemon --threads 1 || exit 1
-st=$(jget "$h" state)
-check "the interrupted job is still there ($st)" sh -c "[ '$st' = queued ] || [ '$st' = running ]"
+st=$(jget "$h" state); hdone=$(jget "$h" tiles_done)
+check "the interrupted job is still there, its tile dropped ($st, $hdone tiles)" \
+    sh -c "{ [ '$st' = queued ] || [ '$st' = running ]; } && [ '$hdone' -eq 0 ]"
+check "it runs again, a worker in its tile" in_tile "$h"
 check "cancelling a job in a long tile is immediate too" "$TESSERA" cancel "$h"
-( sleep 10; kill -9 "$D_PID" 2>/dev/null ) &
-watchdog=$!
-stop_daemon
-kill $watchdog 2>/dev/null
-check "... and the daemon stops cleanly after it" [ "$D_STATUS" -eq 0 ]
+# the one worker is free again at once: the tile stopped, a small job renders
+check "... the tile stops: the one worker renders the next job" \
+    timeout 30 "$TESSERA" submit scenes/fig3.json --width 64 --height 48 -o "$T_TMP/after.exr" -q
+stop_daemon_within 30
+check "... and the daemon stops cleanly after it ($D_STATUS)" [ "$D_STATUS" -eq 0 ]
 
-# retention: a finished job goes away after its time
+# retention: a finished job goes away after its time (and not before: the
+# first status that finds it gone must come a second or more after it
+# finished; a late look only makes that gap longer)
 D_SPOOL=$T_TMP/spool4
 start_daemon --retention 1 || exit 1
 j=$("$TESSERA" submit scenes/fig3.json --width 64 --height 48 -o "$T_TMP/ret.exr" -q --detach)
-"$TESSERA" wait "$j"
-sleep 3
+check "the job finishes" "$TESSERA" -q wait "$j"
+fj=$(jget "$j" finished_ms)
+check "the finished job is listed with its end time ($fj)" [ -n "$fj" ]
+gone() { ! "$TESSERA" status "$1" >/dev/null 2>&1; }
+wait_until 800 gone "$j"
+tg=$(date +%s%3N)
 check_fails "past its retention the job is gone" 66 "no job" "$TESSERA" status "$j"
+check "... not before its retention ($((tg - fj)) ms after it finished)" \
+    [ $((tg - fj)) -ge 1000 ]
+check "... the log says so" grep -q "job $j expired and removed" "$D_LOG"
 check "... and so is its spool folder" sh -c "[ ! -d '$D_SPOOL/jobs/$j' ]"
 stop_daemon
 
