@@ -30,24 +30,30 @@ submit() {
 }
 job() { "$TESSERA" --json status "$1" | field "$2"; }
 # wait_tiles JOB: until JOB has rendered a tile (10 s at most)
-wait_tiles() {
-    _n=0
-    while [ "$_n" -lt 200 ]; do
-        [ "$(job "$1" tiles_done)" -gt 0 ] && return 0
-        sleep 0.05
-        _n=$((_n + 1))
-    done
-    return 1
+wait_tiles() { wait_until 400 has_tiles "$1"; }
+has_tiles() { [ "$(job "$1" tiles_done)" -gt 0 ]; }
+# part_way JOB: JOB is running with tiles done and tiles left
+part_way() {
+    _st=$(job "$1" state); _d=$(job "$1" tiles_done); _n=$(job "$1" tiles_total)
+    echo "$_st, $_d of $_n tiles"
+    [ "$_st" = running ] && [ "$_d" -ge 1 ] && [ "$_d" -lt "$_n" ]
 }
+# the map's field KEY now
+reg() { $MB "$P" snapshot | field "$1"; }
 
 # --- off by default; a bad address stops the start -------------------------
 check "modbus is off by default" sh -c "'$TESSERAD' --print-config | grep -qx 'modbus = \"\"'"
 check "writes are off by default" sh -c "'$TESSERAD' --print-config | grep -qx 'modbus_writes = 0'"
 check_fails "a bad --modbus address" 69 "modbus: expected HOST:PORT, got 'nowhere'" \
     "$TESSERAD" --listen 127.0.0.1:0 --socket "" --spool "$T_TMP/s0" --modbus nowhere
-check "no Modbus thread without --modbus" sh -c "
-    '$TESSERAD' --listen 127.0.0.1:0 --socket '' --spool '$T_TMP/s1' >/dev/null 2>'$T_TMP/off.log' &
-    p=\$!; sleep 0.5; kill \$p; wait \$p; ! grep -q 'modbus: listening' '$T_TMP/off.log'"
+# (the Modbus server starts before the daemon says it is ready)
+"$TESSERAD" --listen 127.0.0.1:0 --socket '' --spool "$T_TMP/s1" >"$T_TMP/off.out" \
+    2>"$T_TMP/off.log" &
+p=$!
+check "a daemon without --modbus gets ready" wait_grep "listening on" "$T_TMP/off.out"
+kill $p; wait $p
+check "no Modbus thread without --modbus" sh -c \
+    "grep -q 'tesserad ready' '$T_TMP/off.log' && ! grep -q 'modbus: listening' '$T_TMP/off.log'"
 
 # --- daemon A: one worker, writes off ------------------------------------------
 P=$(free_port)
@@ -64,35 +70,44 @@ check "mbpoll reads the uptime as a 32-bit value, high word first" sh -c \
      grep -Eq '^\[19\]:[[:space:]]*[0-9]\$'"
 check "idle: the counts match tessera list" $MB "$P" match "$TESSERA"
 
+# J1 held part way (the queue stepped until it has a tile), J2 behind it:
+# the map is read while a job is running for certain
+check "the queue is held" hold_queue
 J1=$(submit)
 J2=$(submit)
-check "job $J1 renders" wait_tiles "$J1"
-check "running: the counts, job id and progress match tessera list" $MB "$P" match "$TESSERA"
+step_until wait_until 40 has_tiles "$J1"
+check "job $J1 is part way after $T_STEPS steps ($(part_way "$J1"))" part_way "$J1"
+check "running: the counts, job id and progress match tessera list" \
+    $MB "$P" match "$TESSERA" "$J1"
 check "writes are refused with illegal function" $MB "$P" refused
 check "unknown functions, bad lengths, truncated and trickled frames" $MB "$P" abuse
 check "100 connections at once: 16 served, the rest closed" $MB "$P" cap 16
+check "the queue is released" release_queue
 check "job $J1 completes" "$TESSERA" -q wait "$J1"
 check "job $J2 completes" "$TESSERA" -q wait "$J2"
 J3=$(submit --priority -5)
 "$TESSERA" -q cancel "$J3"
 check "done and cancelled: the counts match tessera list" $MB "$P" match "$TESSERA"
 
-# a client trickling bytes for 10 s holds up neither a poller nor a render
+# a client trickling a request and one stalled mid-frame hold up neither a
+# poller nor a render: J4 waits held until both are mid-frame, then the
+# poller reads (one read per trickled byte) until J4 has ended
+check "the queue is held" hold_queue
 J4=$(submit)
-check "a trickling client for 10 s: 50 reads each < 1 s, stalled frame closed" \
-    $MB "$P" slow 10
+check "a trickling client and a stalled frame: every read answered, J4 renders meanwhile" \
+    $MB "$P" slow "$D_PID"
 check "job $J4 completed meanwhile" test "$(job "$J4" state)" = done
 check "the daemon survived" kill -0 "$D_PID"
 
-# stops promptly with a Modbus client connected
-$PY -c "import socket,time; s = socket.create_connection(('127.0.0.1', $P)); time.sleep(30)" &
+# stops promptly with a Modbus client connected (and idle: the idle limit
+# is 60 s); the watchdog is a hang guard
+na=$(grep -c "modbus: connection [0-9]* accepted" "$D_LOG")
+$PY -c "import socket,time; s = socket.create_connection(('127.0.0.1', $P)); time.sleep(600)" &
 HOLD=$!
-sleep 0.3
-t0=$(date +%s)
-stop_daemon
-check "the daemon stops at once with a Modbus client connected" \
-    test "$(( $(date +%s) - t0 ))" -le 3
-check "exit 0 after SIGTERM" test "$D_STATUS" -eq 0
+check "the Modbus client is connected" wait_log "modbus: connection [0-9]+ accepted" $((na + 1))
+stop_daemon_within 30
+check "the daemon stops with a Modbus client connected: exit 0, not the watchdog ($D_STATUS)" \
+    test "$D_STATUS" -eq 0
 kill "$HOLD" 2>/dev/null
 wait "$HOLD" 2>/dev/null
 
@@ -111,40 +126,58 @@ if ! start_daemon --config "$CONF"; then
 fi
 check "the log says writes are allowed" grep -q "modbus: listening on 127.0.0.1:$P, writes allowed" "$D_LOG"
 
-J5=$(submit)
-check "job $J5 renders" wait_tiles "$J5"
+# pause, set before J5 comes: J5 waits; the coil steps it (resume, pause
+# again at once) until it has a tile. Then, paused, no worker may be busy
+# although J5 has tiles left (unpaused, one worker on a running job is
+# always busy), and no tile is rendered until the resume.
 check "pause: coil 0 = 1" $MB "$P" write 0 1
 check "state: paused" $MB "$P" expect-state 2
-sleep 0.5                   # the tile being rendered finishes
-t1=$(job "$J5" tiles_done)
-sleep 1
-t2=$(job "$J5" tiles_done)
-check "paused: no tile in 1 s ($t1 then $t2)" test "$t1" -eq "$t2"
+J5=$(submit)
+check "paused before it came: job $J5 waits queued" test "$(job "$J5" state)" = queued
+n=0
+while [ $n -lt 100 ]; do
+    $MB "$P" step || break
+    n=$((n + 1))
+    wait_until 40 has_tiles "$J5" && break
+done
+check "job $J5 is part way after $n steps of the coil ($(part_way "$J5"))" part_way "$J5"
+check "paused: no worker busy, J5 running with tiles left" $MB "$P" expect-paused
+t1=$(job "$J5" tiles_done); r1=$(reg tiles)
+check "state: paused" $MB "$P" expect-state 2
+check "the counts match tessera list while paused" $MB "$P" match "$TESSERA" "$J5"
 check "paused: the job is still running, not done" test "$(job "$J5" state)" = running
+t2=$(job "$J5" tiles_done); r2=$(reg tiles)
+check "paused: no tile rendered ($t1 then $t2 of J5; $r1 then $r2 in all)" \
+    sh -c "[ '$t1' = '$t2' ] && [ '$r1' = '$r2' ]"
 check "resume: coil 0 = 0" $MB "$P" write 0 0
 check "state: running" $MB "$P" expect-state 1
 check "job $J5 completes after the resume" "$TESSERA" -q wait "$J5"
 
+# drain, set while J6 is held part way; J7 comes after, with a higher
+# priority: undrained, the one worker would render all of J7 before the
+# rest of J6. Draining, J6 goes on to the end and J7 does not start.
+check "the queue is held" hold_queue
 J6=$(submit)
-check "job $J6 renders" wait_tiles "$J6"
+step_until wait_until 40 has_tiles "$J6"
+check "job $J6 is part way after $T_STEPS steps ($(part_way "$J6"))" part_way "$J6"
 check "drain: coil 1 = 1" $MB "$P" write 1 1
+J7=$(submit --priority 10)
+check "job $J7 (priority 10) is queued" test "$(job "$J7" state)" = queued
+check "the queue is released" release_queue
 check "state: draining" $MB "$P" expect-state 3
-J7=$(submit)
 check "draining: the running job $J6 completes" "$TESSERA" -q wait "$J6"
-sleep 0.5
-check "draining: the queued job $J7 does not start" test "$(job "$J7" state)" = queued
+s7=$(job "$J7" state); d7=$(job "$J7" tiles_done)
+check "draining: the queued job $J7 did not start, above $J6 as it is ($s7, $d7 tiles)" \
+    sh -c "[ '$s7' = queued ] && [ '$d7' -eq 0 ]"
 check "the counts match tessera list while draining" $MB "$P" match "$TESSERA"
 check "end the drain: coil 1 = 0" $MB "$P" write 1 0
 check "job $J7 completes after the drain" "$TESSERA" -q wait "$J7"
 
 # a reload that turns writes off takes effect at once
 printf 'modbus = 127.0.0.1:%s\nmodbus_writes = 0\nthreads = 1\n' "$P" >"$CONF"
+nr=$(grep -c "configuration reloaded" "$D_LOG")
 kill -HUP "$D_PID"
-_n=0
-until grep -q "configuration reloaded" "$D_LOG" || [ $_n -ge 50 ]; do
-    sleep 0.1
-    _n=$((_n + 1))
-done
+check "the reload is logged" wait_log "configuration reloaded" $((nr + 1))
 check "after a reload with modbus_writes = 0, writes are refused" $MB "$P" refused
 stop_daemon
 check "exit 0 after SIGTERM" test "$D_STATUS" -eq 0
@@ -158,7 +191,8 @@ if command -v systemd-socket-activate >/dev/null 2>&1; then
         "$TESSERAD" --socket "" --spool "$T_TMP/spool-c" --log-level debug \
         >"$T_TMP/sa.out" 2>>"$D_LOG" &
     SA=$!
-    sleep 0.3
+    # it says so once it listens (on stderr, into the log)
+    check "systemd-socket-activate listens" wait_grep "Listening on 127.0.0.1:$P as" "$D_LOG"
     check "a passed socket: the map answers" $MB "$P" expect-state 1
     check "a passed socket: writes are refused" $MB "$P" refused
     check "a passed socket: the log says so" \

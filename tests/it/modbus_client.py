@@ -8,21 +8,34 @@ held, 1 otherwise, printing one line per failure on stderr.
 
 Commands:
   snapshot              print the decoded map as one JSON object
-  match TESSERA         the job counts equal `TESSERA --json list`
+  match TESSERA [JOB]   the job counts equal `TESSERA --json list`; with
+                        JOB, that job is the running one the map names
   refused               writes get exception 1 (illegal function), change nothing
   write COIL 0|1        write one coil (0 paused, 1 draining); must succeed
+  step                  resume and pause again at once (coil 0 = 0, then 1):
+                        the workers take a tile or so in between
   expect-state N        the daemon state register is N
+  expect-paused         waits until no worker is busy (the tiles being
+                        rendered finish), then: paused, and a job running
+                        (started, tiles left) with no worker on it
   abuse                 malformed, unknown and trickled frames
   cap N                 100 connections at once: N are served, the rest closed
-  slow SECONDS          a client trickles bytes for SECONDS while another's
-                        50 reads each take < 1 s; a stalled frame is closed
+  slow [PID]            a client trickles a request a byte at a time, and
+                        before each byte another client's read is answered;
+                        a frame stalled after 3 bytes is closed no sooner than
+                        5 s after its first byte. With PID, the daemon's
+                        queue (held, a job waiting) is released (SIGUSR2) once
+                        both are mid-frame, and it goes on until the job ends.
+
+Timeouts here are hang guards (20 s and more), never what is measured.
 """
 import json
+import os
+import signal
 import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 
 from pymodbus.client import ModbusTcpClient
@@ -31,6 +44,7 @@ HOST = "127.0.0.1"
 PORT = int(sys.argv[1])
 FAILURES = []
 NREGS = 26
+GUARD = 20.0        # seconds: a hang guard, not a measurement
 
 
 def fail(msg):
@@ -43,7 +57,7 @@ def u32(r, i):
 
 
 def client():
-    c = ModbusTcpClient(HOST, port=PORT, timeout=3)
+    c = ModbusTcpClient(HOST, port=PORT, timeout=GUARD)
     if not c.connect():
         raise SystemExit("cannot connect to the Modbus port %d" % PORT)
     return c
@@ -74,7 +88,7 @@ def snapshot(c):
 STATES = ("queued", "running", "done", "failed", "cancelled")
 
 
-def cmd_match(tessera):
+def cmd_match(tessera, want_job=None):
     c = client()
     for _ in range(20):
         a = snapshot(c)
@@ -97,6 +111,8 @@ def cmd_match(tessera):
         fail("spool use %d per mille, %d MiB free" % (a["spool_permille"],
                                                       a["spool_avail_mib"]))
     running = [j for j in jobs if j["state"] == "running"]
+    if want_job is not None and [j["job"] for j in running[:1]] != [want_job]:
+        fail("job %d is not the running one: %s" % (want_job, running))
     if running:
         j = running[0]
         if a["job"] != j["job"]:
@@ -104,7 +120,8 @@ def cmd_match(tessera):
         pm = 1000 * j["tiles_done"] // j["tiles_total"]
         if abs(a["permille"] - pm) > 300:
             fail("progress %d per mille, list says %d" % (a["permille"], pm))
-        if a["busy"] < 1:
+        if a["busy"] < 1 and a["state"] != 2:
+            # (paused, the running job's tiles wait and no worker is busy)
             fail("a job runs but no worker is busy")
     elif a["job"] != 0 or a["permille"] != 0:
         fail("no job runs but job %d at %d per mille" % (a["job"], a["permille"]))
@@ -113,13 +130,20 @@ def cmd_match(tessera):
 
 def cmd_refused():
     c = client()
-    for what, rr in (("write coil", c.write_coil(0, True, slave=1)),
-                     ("write coils", c.write_coils(0, [True, True], slave=1))):
+    b = snapshot(c)
+    # writes that would change both coils (whatever they are now)
+    for what, rr in (("write coil", c.write_coil(0, not b["coil_paused"], slave=1)),
+                     ("write coils", c.write_coils(
+                         0, [not b["coil_paused"], not b["coil_draining"]],
+                         slave=1))):
         if not rr.isError() or getattr(rr, "exception_code", None) != 1:
             fail("%s: %s, expected exception 1" % (what, rr))
     s = snapshot(c)
-    if s["coil_paused"] or s["coil_draining"] or s["state"] != 1 or s["in_writes"]:
-        fail("refused writes changed something: %s" % s)
+    keys = ("coil_paused", "coil_draining", "in_paused", "in_draining", "state")
+    if any(s[k] != b[k] for k in keys) or s["in_writes"]:
+        fail("refused writes changed something: %s, before %s"
+             % ({k: s[k] for k in keys + ("in_writes",)},
+                {k: b[k] for k in keys}))
 
 
 def cmd_write(coil, value):
@@ -132,6 +156,36 @@ def cmd_write(coil, value):
     key = "coil_paused" if coil == 0 else "coil_draining"
     if s[key] != value or not s["in_writes"]:
         fail("after writing coil %d = %d: %s" % (coil, value, s))
+
+
+def cmd_step():
+    c = client()
+    for v in (0, 1):
+        rr = c.write_coil(0, bool(v), slave=255)
+        if rr.isError():
+            fail("step: write coil 0 = %d: %s" % (v, rr))
+            return
+
+
+def cmd_expect_paused():
+    """With one worker and a running job that has tiles left, a worker is
+    busy at every snapshot unless the queue is paused: it takes the next
+    tile under the same lock it gives the last one back. So busy = 0 with
+    such a job is the pause taking effect, not a moment between tiles."""
+    c = client()
+    deadline = time.monotonic() + GUARD
+    while True:
+        s = snapshot(c)
+        if s["busy"] == 0 or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
+    if s["busy"] != 0:
+        fail("a worker is still busy %d s after the pause: %s" % (GUARD, s))
+    if s["state"] != 2 or not s["coil_paused"]:
+        fail("not paused: %s" % s)
+    if s["running"] < 1 or not 0 < s["permille"] < 1000:
+        fail("no job part way to show the pause on: %s" % s)
+    print(json.dumps(s))
 
 
 def cmd_expect_state(n):
@@ -153,7 +207,7 @@ def read_ir(tid, addr=0, count=NREGS, unit=0xFF):
 
 
 def connect():
-    s = socket.create_connection((HOST, PORT), timeout=3)
+    s = socket.create_connection((HOST, PORT), timeout=GUARD)
     s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     return s
 
@@ -194,15 +248,23 @@ def is_closed(s, within):
 
 
 def expect_exception(name, req, fc, code, unit=None):
-    s = connect()
-    t0 = time.monotonic()
-    s.sendall(req)
-    r = reply(s)
-    dt = time.monotonic() - t0
-    s.close()
-    if r is None:
-        fail("%s: no reply" % name)
-        return
+    # libmodbus alone would answer after its 0.5 s timeout: the fastest of
+    # up to 5 tries must beat 0.25 s (a loaded machine can slow one reply,
+    # not make a delayed one fast)
+    dt = None
+    for _ in range(5):
+        s = connect()
+        t0 = time.monotonic()
+        s.sendall(req)
+        r = reply(s)
+        t = time.monotonic() - t0
+        s.close()
+        if r is None:
+            fail("%s: no reply" % name)
+            return
+        dt = t if dt is None else min(dt, t)
+        if dt <= 0.25:
+            break
     want = bytes([fc | 0x80, code])
     if r[2] != want:
         fail("%s: reply %s, expected %s" % (name, r[2].hex(), want.hex()))
@@ -210,14 +272,14 @@ def expect_exception(name, req, fc, code, unit=None):
         fail("%s: the reply names the library" % name)
     if unit is not None and r[1] != unit:
         fail("%s: unit %d in the reply" % (name, r[1]))
-    if dt > 0.25:         # libmodbus alone would wait out its 0.5 s timeout
-        fail("%s: the exception took %.2f s" % (name, dt))
+    if dt > 0.25:
+        fail("%s: the exception took %.2f s at best of 5" % (name, dt))
 
 
 def expect_closed(name, data):
     s = connect()
     s.sendall(data)
-    if not is_closed(s, 2):
+    if not is_closed(s, GUARD):
         fail("%s: the connection stays open" % name)
     s.close()
 
@@ -295,14 +357,14 @@ def cmd_cap(n):
             socks.append(connect())
         except OSError as e:
             fail("connect: %s" % e)
-    time.sleep(0.3)
+    # all stay open: whenever the server takes them from the backlog, the
+    # first n are served and the rest closed
     served = 0
     for i, s in enumerate(socks):
         try:
             s.sendall(read_ir(i))
         except OSError:
             continue            # closed by the server already
-        s.settimeout(2)
         r = reply(s)
         if r is not None:
             served += 1
@@ -310,67 +372,114 @@ def cmd_cap(n):
         s.close()
     if served != n:
         fail("%d of 100 connections served, expected %d" % (served, n))
-    time.sleep(0.3)             # the server notices the closes
-    again = [connect() for _ in range(n)]
-    for i, s in enumerate(again):
-        s.sendall(read_ir(i))
-        expect_answer(s, i, "connection %d after the crowd left" % i)
-        s.close()
-
-
-def cmd_slow(seconds):
-    stop = time.monotonic() + seconds
-    trickled = [0, 0]           # requests sent whole, answers received
-
-    def trickle():
+    # once the server has seen the closes, n at once are served again: new
+    # connections until n are open and answered (a refused one is closed
+    # at once while the server still counts the old ones)
+    again, refused = [], 0
+    deadline = time.monotonic() + GUARD
+    while len(again) < n and time.monotonic() < deadline:
         s = connect()
-        s.settimeout(3)
-        tid = 0
-        while time.monotonic() < stop:
-            tid += 1
-            for b in read_ir(tid):
-                s.sendall(bytes([b]))
-                time.sleep(0.1)
-            trickled[0] += 1
-            if reply(s) is not None:
-                trickled[1] += 1
+        try:
+            s.sendall(read_ir(len(again)))
+        except OSError:
+            s.close()
+            refused += 1
+            continue
+        r = reply(s)
+        if r is None:
+            s.close()
+            refused += 1
+            time.sleep(0.02)
+            continue
+        if r[0] != len(again) or r[2][0] != 4:
+            fail("connection %d after the crowd left: bad answer %s"
+                 % (len(again), r[2][:4].hex()))
+        again.append(s)
+    if len(again) < n:
+        fail("only %d of %d connections served %d s after the crowd left "
+             "(%d refused)" % (len(again), n, GUARD, refused))
+    for s in again:
         s.close()
 
-    stalled = [None]
 
-    def stall():
-        s = connect()
-        s.sendall(read_ir(1)[:3])
-        t0 = time.monotonic()
-        if is_closed(s, 5 + 2):
-            stalled[0] = time.monotonic() - t0
-        s.close()
+def peer_closed(s):
+    """Whether the server has closed s (without waiting)."""
+    s.settimeout(0)
+    try:
+        return s.recv(1) == b""
+    except (BlockingIOError, InterruptedError):
+        return False
+    except ConnectionResetError:
+        return True
+    finally:
+        s.settimeout(GUARD)
 
-    threads = [threading.Thread(target=trickle), threading.Thread(target=stall)]
-    for t in threads:
-        t.start()
+
+def cmd_slow(release_pid):
+    """Lock-step: the trickling client sends one byte of its request, then
+    the poller reads; so every read is made while another connection holds
+    a partial frame, and a server that waited for that frame would never
+    answer it (the hang guard would end the run). No latency is judged."""
     c = client()
-    worst, reads = 0.0, 0
-    while reads < 50 or time.monotonic() < stop:
+    first = snapshot(c)
+    if release_pid and first["queued"] + first["running"] < 1:
+        fail("no job waits for the release: %s" % first)
+        return
+    stall = connect()
+    t_stall = time.monotonic()
+    stall.sendall(read_ir(1)[:3])
+    trick = connect()
+    tid, pos = 1, 0
+    req = read_ir(tid)
+    trick.sendall(req[:1])
+    pos = 1
+    if release_pid:
+        os.kill(release_pid, signal.SIGUSR2)
+    job_ended = not release_pid
+    closed_after = None
+    reads = answered = 0
+    worst = 0.0
+    deadline = time.monotonic() + 60
+    while not (job_ended and closed_after is not None and reads >= 50 and
+               answered >= 2):
+        if time.monotonic() > deadline:
+            fail("after 60 s: job ended %s, stalled frame closed %s, %d reads,"
+                 " %d trickled requests answered" % (job_ended, closed_after,
+                                                     reads, answered))
+            break
         t0 = time.monotonic()
         rr = c.read_input_registers(0, NREGS, slave=255)
-        dt = time.monotonic() - t0
+        worst = max(worst, time.monotonic() - t0)
         reads += 1
-        worst = max(worst, dt)
         if rr.isError():
-            fail("read %d: %s" % (reads, rr))
-        if dt >= 1.0:
-            fail("read %d took %.2f s" % (reads, dt))
-        time.sleep(0.18)
-    for t in threads:
-        t.join()
-    if trickled[0] < 2 or trickled[1] != trickled[0]:
-        fail("the trickling client sent %d requests, got %d answers" % tuple(trickled))
-    if stalled[0] is None:
-        fail("a frame stalled after 3 bytes was not closed within 7 s")
-    print("%d reads, slowest %.3f s; %d trickled requests answered; "
-          "stalled frame closed after %.1f s" % (reads, worst, trickled[1],
-                                                 stalled[0] or -1))
+            fail("read %d, the trickler at byte %d of %d: %s"
+                 % (reads, pos, len(req), rr))
+            break
+        r = rr.registers
+        if r[4] + r[5] == 0:            # nothing queued or running
+            job_ended = True
+        if closed_after is None and peer_closed(stall):
+            closed_after = time.monotonic() - t_stall
+        trick.sendall(req[pos:pos + 1])
+        pos += 1
+        if pos == len(req):
+            got = reply(trick)
+            if got is None or got[0] != tid or got[2][0] != 4:
+                fail("trickled request %d: %s" % (tid, got and got[2][:4].hex()))
+                break
+            answered += 1
+            tid, pos = tid + 1, 1
+            req = read_ir(tid)
+            trick.sendall(req[:1])
+        time.sleep(0.02)        # pacing only; nothing waits on it
+    trick.close()
+    stall.close()
+    if closed_after is not None and closed_after < 4.5:
+        fail("a frame stalled after 3 bytes was closed %.1f s after its first"
+             " byte, before the 5 s limit" % closed_after)
+    print("%d reads (slowest %.3f s), each with a trickled frame pending; %d "
+          "trickled requests answered; stalled frame closed after %.1f s"
+          % (reads, worst, answered, closed_after or -1))
 
 
 def main():
@@ -378,11 +487,15 @@ def main():
     if cmd == "snapshot":
         print(json.dumps(snapshot(client())))
     elif cmd == "match":
-        cmd_match(args[0])
+        cmd_match(args[0], int(args[1]) if len(args) > 1 else None)
     elif cmd == "refused":
         cmd_refused()
     elif cmd == "write":
         cmd_write(int(args[0]), int(args[1]))
+    elif cmd == "step":
+        cmd_step()
+    elif cmd == "expect-paused":
+        cmd_expect_paused()
     elif cmd == "expect-state":
         cmd_expect_state(int(args[0]))
     elif cmd == "abuse":
@@ -390,7 +503,7 @@ def main():
     elif cmd == "cap":
         cmd_cap(int(args[0]))
     elif cmd == "slow":
-        cmd_slow(float(args[0]))
+        cmd_slow(int(args[0]) if args else None)
     else:
         raise SystemExit("unknown command " + cmd)
     sys.exit(1 if FAILURES else 0)
