@@ -8,17 +8,25 @@ the connection still usable after a non-fatal one. After every case the
 daemon must still answer a fresh HELLO (and its process must be alive).
 
     abuse.py --server 127.0.0.1:PORT --pid PID [--socket PATH]
-             [--handshake-timeout 2] [--only NAME,...] [-v]
+             [--log PATH] [--handshake-timeout 2] [--only NAME,...] [-v]
 
 The daemon should be started with a short --handshake-timeout (2 s) to
 keep the handshake cases quick. Loopback addresses only. Prints
 `abuse: N passed, N failed` and exits non-zero on any failure.
+
+Cases wait for states, not for times: for a close the daemon has seen,
+its log (--log, or the daemon's standard error when that is a file, at
+--log-level debug); for a job held queued, the queue's hold (SIGUSR1 and
+SIGUSR2 to --pid). Timeouts are hang guards (GUARD, 30 s), never what a
+case measures; the one time a case measures, the PROGRESS pacing, is
+read from the daemon's own clock (the frames' elapsed_ms).
 """
 
 import argparse
 import contextlib
 import os
 import re
+import signal
 import socket
 import struct
 import subprocess
@@ -48,6 +56,7 @@ SYNTAX_SCENE = b'{\n  "camera": {"position": [0, -10, 2],,\n}\n'
 
 OPT = None          # parsed command line
 NOTES = []          # observations that are not failures
+GUARD = 30.0        # seconds: a hang guard, not a measurement
 
 
 class Fail(Exception):
@@ -94,13 +103,13 @@ def conn(timeout=10.0, addr=None, rcvbuf=None):
     return c
 
 
-def hello_conn(timeout=10.0):
+def hello_conn(timeout=GUARD):
     c = conn(timeout)
     c.hello()
     return c
 
 
-def recv(c, what, timeout=10.0):
+def recv(c, what, timeout=GUARD):
     c.settimeout(timeout)
     try:
         return c.recv_frame()
@@ -112,7 +121,7 @@ def recv(c, what, timeout=10.0):
         raise Fail('%s: connection reset (an ERROR, if any, was lost)' % what)
 
 
-def expect_closed(c, what, timeout=5.0):
+def expect_closed(c, what, timeout=GUARD):
     """After a fatal ERROR: the server closes; nothing else may arrive."""
     c.settimeout(timeout)
     try:
@@ -134,7 +143,7 @@ def expect_closed(c, what, timeout=5.0):
         c.close()
 
 
-def expect_error(c, code, fatal, what, tag=None, msg_re=None, timeout=10.0,
+def expect_error(c, code, fatal, what, tag=None, msg_re=None, timeout=GUARD,
                  codes=None):
     """Reads the next frame: it must be ERROR with CODE (or one of CODES)
     and FATAL. Closes and checks the close when fatal."""
@@ -213,7 +222,7 @@ def submit_job(c, scene, tag, what, **kw):
     return pc.decode_accepted(p)[0]
 
 
-def status(job, timeout=10.0):
+def status(job, timeout=GUARD):
     c = hello_conn(timeout)
     try:
         c.send(STATUS, 9, struct.pack('<Q', job))
@@ -259,8 +268,84 @@ def vmrss_kb():
     return 0
 
 
+def daemon_log():
+    """The daemon's log file: --log, or its standard error if that is a
+    regular file (tests/lib.sh's start_daemon sends it to one); None."""
+    if OPT.log:
+        return OPT.log
+    if OPT.pid:
+        p = '/proc/%d/fd/2' % OPT.pid
+        try:
+            if os.path.isfile(p):
+                return os.path.realpath(p)
+        except OSError:
+            pass
+    return None
+
+
+def log_size():
+    path = daemon_log()
+    try:
+        return os.path.getsize(path) if path else 0
+    except OSError:
+        return 0
+
+
+def wait_log(pattern, since, what, count=1):
+    """Until the daemon's log has COUNT lines matching PATTERN (a regular
+    expression) after byte offset SINCE; GUARD seconds at most. Returns
+    False (after a note) when there is no log to read."""
+    path = daemon_log()
+    if not path:
+        note('%s: no daemon log to wait on (--log)' % what)
+        return False
+    rx = re.compile(pattern)
+    deadline = time.monotonic() + GUARD
+    while True:
+        with open(path, 'rb') as f:
+            f.seek(since)
+            text = f.read().decode(errors='replace')
+        if sum(1 for line in text.splitlines() if rx.search(line)) >= count:
+            return True
+        need(time.monotonic() < deadline, '%s: no log line /%s/ in %.0f s'
+             % (what, pattern, GUARD))
+        time.sleep(0.02)
+
+
+def peer_name(c):
+    """How the daemon's log names this connection's peer."""
+    host, port = c.sock.getsockname()[:2]
+    return '%s:%d' % (host, port)
+
+
+def wait_closed_seen(peers, since, what):
+    """Until the daemon has logged the close of every peer in PEERS."""
+    for p in peers:
+        wait_log(r'\b%s: connection closed' % re.escape(p), since, what)
+
+
+@contextlib.contextmanager
+def queue_held(what):
+    """The daemon's queue held (SIGUSR1) for the block, released (SIGUSR2)
+    after it; each waits for the log line saying it took effect. Without
+    --pid or a log, the block runs unheld (noted)."""
+    if not OPT.pid or not daemon_log():
+        note('%s: the queue is not held (needs --pid and the log)' % what)
+        yield False
+        return
+    since = log_size()
+    os.kill(OPT.pid, signal.SIGUSR1)
+    wait_log(r'queue paused$', since, what + ': hold')
+    try:
+        yield True
+    finally:
+        since = log_size()
+        os.kill(OPT.pid, signal.SIGUSR2)
+        wait_log(r'queue resumed$', since, what + ': release')
+
+
 def fresh_hello():
-    c = conn(10.0)
+    c = conn(GUARD)
     try:
         c.hello(tag=0xabc)
     finally:
@@ -270,12 +355,16 @@ def fresh_hello():
 def render_with_pyclient(out, width=160, height=90, timeout=60.0):
     """A well-behaved client: pyclient.py submit; returns seconds taken."""
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, os.path.join(HERE, 'pyclient.py'),
-                        '--server', OPT.server, '--timeout', '30', '-q',
-                        'submit', OPT.scene, '-o', out, '--width',
-                        str(width), '--height', str(height)],
-                       stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                       timeout=timeout)
+    try:
+        r = subprocess.run([sys.executable, os.path.join(HERE, 'pyclient.py'),
+                            '--server', OPT.server, '--timeout', '30', '-q',
+                            'submit', OPT.scene, '-o', out, '--width',
+                            str(width), '--height', str(height)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise Fail('pyclient did not finish in %.0f s (a hang guard)'
+                   % timeout)
     need(r.returncode == 0, 'pyclient failed (%d): %s'
          % (r.returncode, r.stderr.decode(errors='replace').strip()))
     need(os.path.getsize(out) > 0, 'pyclient wrote no image')
@@ -397,14 +486,19 @@ def truncated_then_close(ctx):
         frame(HELLO, 1, hello_payload())[:20],           # half a payload
         frame(HELLO, 1, length=4000) + b'\0' * 100,      # promised, not sent
     ]
+    since = log_size()
+    peers = []
     for b in pieces:
         c = conn()
+        peers.append(peer_name(c))
         c.send_raw(b)
         c.close()
     c = hello_conn()
+    peers.append(peer_name(c))
     c.send_raw(frame(SUBMIT, 2, submit_msg(EMPTY_SCENE))[:30])
     c.close()
     c = hello_conn()     # in an upload: half a DATA frame, then close
+    peers.append(peer_name(c))
     c.send(SUBMIT, 2, submit_msg(EMPTY_SCENE))
     recv(c, 'SUBMIT')
     c.send_raw(frame(DATA, 2, struct.pack('<Q', 0) +
@@ -412,11 +506,13 @@ def truncated_then_close(ctx):
     c.close()
     # an RST instead of a FIN
     c = conn()
+    peers.append(peer_name(c))
     c.send_raw(frame(HELLO, 1, hello_payload())[:12])
     c.sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER,
                       struct.pack('ii', 1, 0))
     c.close()
-    time.sleep(0.2)
+    # the daemon has taken every close before the fresh HELLO after the case
+    wait_closed_seen(peers, since, 'truncated frames')
 
 
 @case
@@ -1023,8 +1119,10 @@ def resubmission_token(ctx):
     c.send(SUBMIT, 20, submit_msg(EMPTY_SCENE, token=token))
     need(recv(c, 'SUBMIT')[0] == READY, 'no READY')
     c.send(DATA, 20, data(0, EMPTY_SCENE[:10]))
+    since, peer = log_size(), peer_name(c)
     c.close()
-    time.sleep(0.3)
+    # the daemon has seen the close (and discarded the upload) first
+    wait_closed_seen([peer], since, 'the broken upload')
     c = hello_conn()
     job = submit_job(c, EMPTY_SCENE, 21, 'resubmit', token=token)
     c.send(SUBMIT, 22, submit_msg(EMPTY_SCENE, token=token))
@@ -1071,7 +1169,7 @@ def small_job():
     return CTX['small']
 
 
-def collect_stream(c, tag, what, timeout=20.0):
+def collect_stream(c, tag, what, timeout=GUARD):
     tiles, info, end = [], None, None
     deadline = time.monotonic() + timeout
     while end is None:
@@ -1157,16 +1255,17 @@ def list_jobs(ctx):
 @case
 def stream_order(ctx):
     """5.4: IMAGE_INFO first, a PROGRESS right away, PROGRESS at most every
-    250 ms, every tile once, END last and only after every tile."""
+    250 ms, every tile once, END last and only after every tile. (32 spp:
+    a job of a few seconds, so that several PROGRESS frames are judged.)"""
     with open(OPT.scene, 'rb') as f:
         scene = f.read()
-    c = hello_conn(timeout=30)
+    c = hello_conn()
     job = submit_job(c, scene, 120, 'stream', flags=3, width=480,
-                     height=270, spp=4, tile=32, pixel_type=1,
+                     height=270, spp=32, tile=32, pixel_type=1,
                      compression=1)
     seen, progress, info, end = [], [], None, None
     tiles = set()
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120        # a hang guard
     while end is None:
         mtype, tag, p = recv(c, 'stream of job %d' % job,
                              max(0.1, deadline - time.monotonic()))
@@ -1178,11 +1277,12 @@ def stream_order(ctx):
             info = pc.ImageInfo(p)
             need(info.job == job and info.width == 480 and
                  info.height == 270 and info.tile_w == 32 and
-                 info.spp == 4, 'IMAGE_INFO does not match the SUBMIT')
+                 info.spp == 32, 'IMAGE_INFO does not match the SUBMIT')
         elif mtype == PROGRESS:
             pr = pc.decode_progress(p)
             need(pr['job'] == job, 'PROGRESS of another job')
-            progress.append((time.monotonic(), pr['done'], pr['state']))
+            progress.append((time.monotonic(), pr['done'], pr['state'],
+                             pr['elapsed']))
         elif mtype == TILE:
             j, tx, ty, chunk = pc.decode_tile(p)
             need(info is not None and j == job, 'TILE before IMAGE_INFO')
@@ -1201,30 +1301,39 @@ def stream_order(ctx):
     need(end['state'] == pc.DONE and len(tiles) == info.tiles,
          'END %s after %d of %d tiles' % (pc.STATES[end['state']],
                                           len(tiles), info.tiles))
-    dones = [d for _, d, _ in progress]
+    dones = [p_[1] for p_ in progress]
     need(dones == sorted(dones), 'PROGRESS tiles_done goes back: %s' % dones)
-    # gaps between PROGRESS frames; the one announcing the final state is
-    # judged apart (the daemon sends it when the job ends, see the report)
-    gaps, final_gap = [], None
-    for a, b in zip(progress, progress[1:]):
-        if b[2] >= pc.DONE:
-            final_gap = b[0] - a[0]
-        else:
-            gaps.append(b[0] - a[0])
     if OPT.verbose:
         t0 = progress[0][0]
-        print('    progress: %s' % [('%.3f' % (t - t0), d, st)
-                                    for t, d, st in progress],
+        print('    progress: %s' % [('%.3f' % (t - t0), d, st, e)
+                                    for t, d, st, e in progress],
               file=sys.stderr)
-    note('stream: %d tiles, %d PROGRESS, shortest gap %.3f s'
-         % (len(tiles), len(progress), min(gaps) if gaps else -1))
-    if final_gap is not None and final_gap < 0.25:
+    # The pacing is judged on the daemon's clock: a PROGRESS made while the
+    # job runs carries its run time (elapsed_ms) at that moment, so two of
+    # them are that far apart however late this client reads them. (Arrival
+    # times are not: a client that is slow to read finds frames piled up
+    # and reads them at once.) The last one, in the final state, carries the
+    # time the job ended, not when it was sent: judged apart, a note.
+    running = [p_ for p_ in progress if p_[2] == pc.RUNNING]
+    gaps = [b[3] - a[3] for a, b in zip(running, running[1:])]
+    need(len(gaps) >= 2 and len(progress) < len(tiles),
+         'too little to judge the pacing on: %d PROGRESS while running, %d '
+         'tiles' % (len(running), len(tiles)))
+    note('stream: %d tiles, %d PROGRESS, shortest gap while running %d ms '
+         '(daemon clock), %.3f s (arrival)'
+         % (len(tiles), len(progress), min(gaps),
+            min(b[0] - a[0] for a, b in zip(progress, progress[1:]))))
+    last = progress[-1]
+    if last[2] >= pc.DONE and last[0] - progress[-2][0] < 0.25:
         note('the final PROGRESS (state %s) came %.3f s after the previous '
              'one; 5.4 says at most one per 250 ms'
-             % (pc.STATES[progress[-1][2]], final_gap))
-    short = [g for g in gaps if g < 0.12]   # arrival jitter allowed
-    need(not short, 'PROGRESS frames %s s apart (5.4: at most one per '
-         '250 ms)' % ', '.join('%.3f' % g for g in short))
+             % (pc.STATES[last[2]], last[0] - progress[-2][0]))
+    # 200 ms, not 250: the daemon's pacing clock is read once per pass of
+    # its loop and the run time at the snapshot, a little later; a daemon
+    # that did not pace would send one per tile, milliseconds apart
+    short = [g for g in gaps if g < 200]
+    need(not short, 'PROGRESS frames %s ms apart on the daemon\'s clock '
+         '(5.4: at most one per 250 ms)' % ', '.join('%d' % g for g in short))
 
 
 @case
@@ -1236,7 +1345,14 @@ def streams_cancel_permission(ctx):
         raise Fail('needs --socket')
     with open(OPT.scene, 'rb') as f:
         scene = f.read()
-    u = pc.Conn(OPT.socket, 20)
+    # held: the long jobs stay unfinished (queued) until they are cancelled,
+    # however fast or slow the machine
+    with queue_held('9 long jobs'):
+        one_owner_nine_jobs(scene)
+
+
+def one_owner_nine_jobs(scene):
+    u = pc.Conn(OPT.socket, GUARD)
     u.hello()
     jobs = []
     try:
@@ -1245,7 +1361,7 @@ def streams_cancel_permission(ctx):
                                    width=1280, height=720, spp=64,
                                    priority=-50, pixel_type=1,
                                    compression=1))
-        t = hello_conn(timeout=20)
+        t = hello_conn()
         t.send(CANCEL, 140, struct.pack('<Q', jobs[0]))
         expect_error(t, 'PERMISSION', 0, 'CANCEL of another owner\'s job',
                      tag=140)
@@ -1255,7 +1371,7 @@ def streams_cancel_permission(ctx):
         for i, j in enumerate(jobs):
             t.send(ATTACH, 150 + i, pc.attach_payload(j, pc.F_PROGRESS))
         infos, busy = set(), None
-        deadline = time.monotonic() + 15
+        deadline = time.monotonic() + GUARD
         while (len(infos) < 8 or busy is None) and \
                 time.monotonic() < deadline:
             mtype, tag, p = recv(t, '9 ATTACHes')
@@ -1289,7 +1405,7 @@ def streams_cancel_permission(ctx):
                     pc.TYPE_NAMES[mtype]))
             need(p[8] == pc.CANCELLED, 'OK after CANCEL: state %d' % p[8])
         ended = set()
-        deadline = time.monotonic() + 15
+        deadline = time.monotonic() + GUARD
         while len(ended) < 8 and time.monotonic() < deadline:
             mtype, tag, p = recv(t, 'END after CANCEL')
             if mtype == END:
@@ -1313,11 +1429,14 @@ def streams_cancel_permission(ctx):
 
 @case
 def handshake_timeout(ctx):
+    # Each gets TIMEOUT no sooner than the handshake timeout after it
+    # connected (a late look only makes that longer) and well before the
+    # idle timeout (300 s) could be what ends it: t + GUARD is a hang guard.
     t = OPT.handshake_timeout
-    c1 = conn(timeout=t + 15)                 # says nothing at all
-    c2 = conn(timeout=t + 15)                 # half a HELLO, then stalls
+    c1 = conn(timeout=t + GUARD)              # says nothing at all
+    c2 = conn(timeout=t + GUARD)              # half a HELLO, then stalls
     c2.send_raw(frame(HELLO, 1, hello_payload())[:9])
-    c3 = conn(timeout=t + 15)                 # trickles a HELLO slowly
+    c3 = conn(timeout=t + GUARD)              # trickles a HELLO slowly
     hello = frame(HELLO, 1, hello_payload())
     t0 = time.monotonic()
     stop = threading.Event()
@@ -1336,10 +1455,10 @@ def handshake_timeout(ctx):
         for c, what in ((c1, 'silent client'), (c2, 'half a HELLO'),
                         (c3, 'HELLO trickled over %.1f s' % (len(hello) *
                                                              .25))):
-            expect_error(c, 'TIMEOUT', 1, what, timeout=t + 15)
+            expect_error(c, 'TIMEOUT', 1, what, timeout=t + GUARD)
             dt = time.monotonic() - t0
-            need(t * 0.75 <= dt <= t + 8, '%s: TIMEOUT after %.1f s, '
-                 'handshake timeout is %g s' % (what, dt, t))
+            need(t * 0.75 <= dt, '%s: TIMEOUT after %.1f s, before the '
+                 'handshake timeout of %g s' % (what, dt, t))
     finally:
         stop.set()
         th.join(5)
@@ -1347,7 +1466,10 @@ def handshake_timeout(ctx):
 
 @case
 def trickle_while_rendering(ctx):
-    c = hello_conn(timeout=30)
+    """A client trickling PINGs a byte every 100 ms holds up no render: a
+    job submitted once it has begun renders while it is still mid-frame,
+    and its PINGs are answered as they complete."""
+    c = hello_conn()
     stop = threading.Event()
     sent = [0]
     pings = b''.join(frame(PING, 200 + i, struct.pack('<Q', i))
@@ -1364,21 +1486,27 @@ def trickle_while_rendering(ctx):
             sent[0] = i + 1
     th = threading.Thread(target=trickle, daemon=True)
     th.start()
+
+    def wait_sent(n):
+        deadline = time.monotonic() + GUARD
+        while sent[0] < n and th.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        need(sent[0] >= n, 'the trickler sent %d bytes, not %d'
+             % (sent[0], n))
     try:
-        time.sleep(0.5)
+        wait_sent(1)
         with tempfile.TemporaryDirectory() as d:
             dt = render_with_pyclient(os.path.join(d, 't.exr'), 480, 270,
-                                      timeout=30)
+                                      timeout=2 * GUARD)
+        at = sent[0]
         note('job next to a trickling client took %.1f s' % dt)
-        need(dt < 30, 'job beside a trickler took %.1f s' % dt)
-        deadline = time.monotonic() + 10
-        while sent[0] < 26 and time.monotonic() < deadline:
-            time.sleep(0.1)
+        need(th.is_alive() and at < len(pings), 'the trickler was done '
+             'before the job (%d of %d bytes)' % (at, len(pings)))
+        wait_sent(26)               # one whole PING and then some
     finally:
         stop.set()
         th.join(5)
     full = sent[0] // 24
-    need(full >= 1, 'the trickler did not get one PING out')
     for i in range(full):
         mtype, tag, p = recv(c, 'PONG %d to the trickled PINGs' % i)
         need(mtype == PONG and tag == 200 + i, 'trickled PING %d: got %s'
@@ -1423,7 +1551,7 @@ def never_reading_client(ctx):
         a.send(ATTACH, 61, pc.attach_payload(job, 0))
         a.send(ATTACH, 62, pc.attach_payload(job, 0))
         got = []
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + GUARD
         second = None
         while second is None and time.monotonic() < deadline:
             mtype, tag, p = recv(a, 'double ATTACH')
@@ -1440,12 +1568,12 @@ def never_reading_client(ctx):
                  'connection (5.4: BAD_REQUEST)' % job)
         a.close()
         with tempfile.TemporaryDirectory() as d:
-            dt = render_with_pyclient(os.path.join(d, 'o.exr'), timeout=60)
+            dt = render_with_pyclient(os.path.join(d, 'o.exr'),
+                                      timeout=2 * GUARD)
         note('job beside a non-reading client took %.1f s' % dt)
         rec = wait_done(job, 90)
         need(rec['state'] == pc.DONE, 'the big job ended %s: %s'
              % (pc.STATES[rec['state']], rec['message']))
-        time.sleep(0.5)
         need(daemon_alive(), 'the daemon died')
     finally:
         stop.set()
@@ -1527,6 +1655,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--server', required=True, help='HOST:PORT (loopback)')
     ap.add_argument('--socket', help='the daemon\'s Unix socket')
+    ap.add_argument('--log', help='the daemon\'s log (default: its standard '
+                    'error, when that is a file)')
     ap.add_argument('--pid', type=int, help='the daemon\'s process id')
     ap.add_argument('--handshake-timeout', type=float, default=10.0)
     ap.add_argument('--scene', default=os.path.join(ROOT, 'scenes',
