@@ -366,8 +366,10 @@ if [ "$(id -u)" -eq 0 ] && mount -t tmpfs -o size=3m tmpfs "$T_TMP/small" 2>/dev
         "$TESSERA" --server "$D_SOCK" submit "$T_TMP/fm.json" -o "$T_TMP/fm.exr"
     stop_daemon
     umount "$T_TMP/small" || umount -l "$T_TMP/small"
-else
+elif [ "$(id -u)" -ne 0 ]; then
     echo "daemon: skipped the full-disk copy check: it needs root to mount a tmpfs"
+else
+    echo "daemon: skipped the full-disk copy check: mount -t tmpfs failed (a container without CAP_SYS_ADMIN?)"
 fi
 
 finish daemon
