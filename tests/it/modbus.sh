@@ -29,8 +29,7 @@ submit() {
         --width 640 --height 360 --spp 8 "$@" | field job
 }
 job() { "$TESSERA" --json status "$1" | field "$2"; }
-# wait_tiles JOB: until JOB has rendered a tile (10 s at most)
-wait_tiles() { wait_until 400 has_tiles "$1"; }
+# has_tiles JOB: JOB has rendered a tile
 has_tiles() { [ "$(job "$1" tiles_done)" -gt 0 ]; }
 # part_way JOB: JOB is running with tiles done and tiles left
 part_way() {
