@@ -1354,8 +1354,9 @@ int jobs_may_queue(const char *owner, proto_err *err)
         return -1;
     }
     if ((int)mine >= max_mine) {
-        proto_err_set(err, PROTO_E_LIMIT, "%s already has %d jobs queued or "
-                      "running, the limit", owner, max_mine);
+        proto_err_set(err, PROTO_E_LIMIT, "%s already has %u job%s queued or "
+                      "running, and %d is the limit (max_jobs_per_owner)", owner,
+                      mine, mine == 1 ? "" : "s", max_mine);
         return -1;
     }
     return 0;

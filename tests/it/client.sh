@@ -422,7 +422,7 @@ check "the queue is held" hold_queue
 lim=$("$TESSERA" submit --detach scenes/tiny.json 2>/dev/null)
 check "one job queued ($lim)" sh -c "'$TESSERA' --json status '$lim' | grep -q '\"state\":\"queued\"'"
 check_fails "the owner's second job: LIMIT, exit 69" 69 \
-    'already has 1 jobs queued or running, the limit \(LIMIT\)' \
+    'already has 1 job queued or running, and 1 is the limit \(max_jobs_per_owner\) \(LIMIT\)' \
     "$TESSERA" -v --wait-busy=60 submit scenes/tiny.json -o "$T_TMP/lim.exr"
 check "... not retried" sh -c "! grep -Eq 'waiting|asking again' '$T_TMP/err'"
 check "... and no file" sh -c "! ls '$T_TMP'/lim.exr* 2>/dev/null"

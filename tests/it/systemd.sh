@@ -154,7 +154,10 @@ check "STATUS shows the running job's progress" wait_for \
 wait_for sh -c "[ \$(grep -E 'STATUS=.*[1-9][0-9]*% of job $A\$' '$NL' | sort -u | wc -l) -ge 2 ]"
 check "STATUS follows the progress" [ "$(grep -E "STATUS=.*% of job $A\$" "$NL" |
     sed 's/^[0-9.]* //' | sort -u | wc -l)" -ge 2 ]
-check "WATCHDOG=1 at half of WATCHDOG_USEC" [ "$(count "$NL" ' WATCHDOG=1$')" -ge 3 ]
+check "WATCHDOG=1 at half of WATCHDOG_USEC" wait_for sh -c \
+    "[ \$(grep -c ' WATCHDOG=1\$' '$NL') -ge 3 ]"
+# A stays unfinished (its tiles held) for the limit checks below
+hold_queue
 "$TESSERA" --json submit scenes/fig3.json --width 96 --height 48 --detach \
     >"$T_TMP/b.json" 2>&1
 BJ=$(sed -n 's/.*"job": *\([0-9]*\).*/\1/p' "$T_TMP/b.json" | head -n 1)
@@ -167,7 +170,10 @@ kill -HUP "$D_PID"
 check "RELOADING=1 .. READY=1 around the reload" wait_for sh -c \
     "[ \$(grep -c ' READY=1\$' '$NL') -gt $r0 ] &&
      sed -n '/ RELOADING=1\$/,\$p' '$NL' | grep -q ' READY=1\$'"
-check_fails "after the reload the owner's limit is 1: BUSY" 69 "." \
+check "job A is still unfinished" sh -c \
+    "'$TESSERA' --json status $A | grep -q '\"state\":\"running\"'"
+check_fails "after the reload the owner's limit is 1: LIMIT, exit 69" 69 \
+    "already has 2 jobs queued or running, and 1 is the limit" \
     "$TESSERA" submit scenes/fig3.json --width 96 --height 48 -o "$T_TMP/c.exr"
 check "the reload is logged" grep -q 'configuration reloaded' "$D_LOG"
 
@@ -183,7 +189,7 @@ check "the log says why the reload failed" grep -Eq \
 check "STATUS says the reload failed" grep -Eq \
     'STATUS=.*; last reload failed: .*tesserad.conf:2: max_jobs_per_owner' "$NL"
 check "the daemon is still up" kill -0 "$D_PID"
-check_fails "the old limit (1) is kept" 69 "." \
+check_fails "the old limit (1) is kept" 69 "and 1 is the limit" \
     "$TESSERA" submit scenes/fig3.json --width 96 --height 48 -o "$T_TMP/d.exr"
 
 # fixed again: the note goes, the limit is 64 once more
@@ -197,6 +203,7 @@ check "limit 64 again: a submit is accepted" "$TESSERA" submit scenes/fig3.json 
     --width 96 --height 48 --detach -q
 "$TESSERA" cancel "$A" >/dev/null 2>&1
 check "the cancel is logged" wait_for grep -q "job $A cancelled" "$D_LOG"
+release_queue
 stop_daemon
 check "SIGTERM: exit 0" [ "$D_STATUS" -eq 0 ]
 check "STOPPING=1 on SIGTERM" grep -q ' STOPPING=1$' "$NL"
