@@ -304,8 +304,10 @@ int conn_flush(conn *c)
 
 void conn_trim_input(conn *c)
 {
-    /* most connections are idle most of the time: 64 KiB each adds up */
-    if (c->rlen == 0 && c->rcap > 0) {
+    /* most connections are idle most of the time: 64 KiB each adds up;
+     * an upload's (1 MiB DATA frames) stays until it ends, or every frame
+     * would map and fault in a buffer of its own */
+    if (c->rlen == 0 && c->rcap > 0 && c->state != C_UPLOAD) {
         free(c->rbuf);
         c->rbuf = NULL;
         c->rcap = 0;

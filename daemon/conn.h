@@ -140,7 +140,7 @@ int conn_stream_room(const conn *c);
 /* Pending output of all connections, bytes. */
 size_t conn_output_total(void);
 
-/* Frees c's receive buffer if it is empty. */
+/* Frees c's receive buffer if it is empty and no upload is under way. */
 void conn_trim_input(conn *c);
 
 /* Queues m on c. A message that does not fit the output cap means the
