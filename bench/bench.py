@@ -418,12 +418,7 @@ class Bench:
             except OSError:
                 pass
         finally:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            stop_tesserad(p)
             self.res['daemon'] = res
             shutil.rmtree(os.path.join(d, 'spool'), ignore_errors=True)
 
@@ -574,12 +569,7 @@ class Bench:
                 with open(js) as f:
                     res[attack] = json.load(f)
         finally:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            stop_tesserad(p)
             self.res['bounds'] = res
             shutil.rmtree(d, ignore_errors=True)
 
@@ -789,6 +779,16 @@ class Bench:
 
 
 # ---------------------------------------------------------------- helpers
+
+def stop_tesserad(p):
+    """SIGTERM, and SIGKILL if it is not gone in 10 s."""
+    p.send_signal(signal.SIGTERM)
+    try:
+        p.wait(10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+
 
 def pov_stats(text):
     """Times (s) and ray counts from POV-Ray 3.7's statistics output."""

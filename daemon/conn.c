@@ -243,11 +243,6 @@ int conn_stream_room(const conn *c)
            C.out_total < C.budget;
 }
 
-size_t conn_output_total(void)
-{
-    return C.out_total;
-}
-
 /* The epoll events c needs now: input while its output is below the soft
  * limit (or while it drains after a fatal error), output while any is
  * pending. */

@@ -137,9 +137,6 @@ int conn_reading(const conn *c);
  * low-water mark, and all connections' output below the budget. */
 int conn_stream_room(const conn *c);
 
-/* Pending output of all connections, bytes. */
-size_t conn_output_total(void);
-
 /* Frees c's receive buffer if it is empty and no upload is under way. */
 void conn_trim_input(conn *c);
 

@@ -71,6 +71,14 @@ def hello_conn(src=None, timeout=30.0, rcvbuf=None):
     return c
 
 
+def reset_all(conns):
+    """Closes conns with a reset, as a peer that goes without reading."""
+    for c in conns:
+        c.sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER,
+                          struct.pack('ii', 1, 0))
+        c.close()
+
+
 def answer(c, what, timeout=30.0):
     c.settimeout(timeout)
     try:
@@ -159,10 +167,7 @@ def attack_pings():
     # grow to tens of MiB on loopback: the daemon's own memory is the test)
     tiny_job('a job beside 4 connections that do not read')
     peak = max(peak, rss_kb(OPT.pid))
-    for c in conns:
-        c.sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER,
-                          struct.pack('ii', 1, 0))
-        c.close()
+    reset_all(conns)
     after = wait_rss_back(idle, 'pings')
     need(peak - idle < OPT.rss_slack_mb * 1024,
          'daemon RSS rose by %d MB under the PING attack (idle %d MB)'
@@ -205,10 +210,7 @@ def attack_readers():
     os.unlink(fetched)
     tiny_job('a job beside %d readers that do not read' % n)
     peak = max(peak, rss_kb(OPT.pid))
-    for c in conns:
-        c.sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER,
-                          struct.pack('ii', 1, 0))
-        c.close()
+    reset_all(conns)
     after = wait_rss_back(idle, 'readers')
     need(peak - idle < OPT.readers_mb * 1024,
          'daemon RSS rose by %d MB with %d readers that do not read (idle '

@@ -21,6 +21,9 @@ bounds_py() {
 daemon_fds() { ls "/proc/$D_PID/fd" | wc -l; }
 EXRCHECK="$B/tests/exrcheck"
 
+# state_is JOB STATE: whether the job is in STATE now (for wait_until)
+state_is() { [ "$(jget "$1" state)" = "$2" ]; }
+
 # jget JOB KEY: one field of `tessera --json status JOB`
 jget() {
     "$TESSERA" --json status "$1" 2>/dev/null |
@@ -155,9 +158,7 @@ if [ "$(id -u)" -eq 0 ] && mount -t tmpfs -o size=20m tmpfs "$T_TMP/disk" 2>/dev
         "$TESSERA" --no-wait-busy submit scenes/tiny.json --detach
     release_queue
     _first=$(echo $_ids | cut -d' ' -f1)
-    _i=0
-    while [ "$(jget "$_first" state)" != blocked ] && [ $_i -lt 400 ]; do
-        sleep 0.025; _i=$((_i + 1)); done
+    wait_until 400 state_is "$_first" blocked
     check "a job that meets the full disk is blocked, not failed" \
         test "$(jget "$_first" state)" = blocked
     check "... and says why" sh -c \
@@ -219,11 +220,9 @@ stop_daemon
 # (two workers); it waits, saying so, and goes on once A's scene is gone
 start_daemon --scene-memory 40 --threads 2 || { fail "daemon start"; finish bounds; exit 1; }
 JA=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 512 --height 512 --spp 256 --tile 512 --detach)
-_i=0
-while [ "$(jget "$JA" state)" != running ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
+wait_until 400 state_is "$JA" running
 JB=$("$TESSERA" -q submit "$T_TMP/rock.json" --width 64 --height 48 --detach)
-_i=0
-while [ "$(jget "$JB" state)" != blocked ] && [ $_i -lt 400 ]; do sleep 0.025; _i=$((_i + 1)); done
+wait_until 400 state_is "$JB" blocked
 check "B waits for scene memory: blocked" test "$(jget "$JB" state)" = blocked
 _st=$(jget "$JA" state); _d=$(jget "$JA" tiles_done)
 check "... while A's only tile was still rendering ($_st, $_d tiles)" sh -c \

@@ -24,15 +24,7 @@ print(s.getsockname()[1])'
 }
 
 # wait_for CMD...: until CMD succeeds (10 s at most)
-wait_for() {
-    _i=0
-    while [ $_i -lt 400 ]; do
-        "$@" 2>/dev/null && return 0
-        sleep 0.025
-        _i=$((_i + 1))
-    done
-    return 1
-}
+wait_for() { wait_until 400 "$@"; }
 
 # start_harness SOCKET LOG [--probe ADDR]: the NOTIFY_SOCKET listener
 start_harness() {
