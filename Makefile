@@ -47,7 +47,7 @@ EXRIO_SRC  := exrio/exrio.c exrio/exrrle.c exrio/preview.c exrio/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/request.c \
               daemon/conn.c daemon/stream.c daemon/upload.c \
-              daemon/modbus.c daemon/notify.c daemon/listen.c
+              daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \

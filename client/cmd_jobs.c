@@ -196,9 +196,9 @@ int cmd_jobs_status(const client_opts *o, const net_addr *a)
     if ((rc = ask(a, &c, &m, PROTO_STATUS_REPLY, &r, m.u.job.job_id)) != 0)
         return rc;
     if (ui_json_mode())
-        json_job(&r.u.status);
+        json_job(&r.u.status.job);
     else
-        print_status(&r.u.status);
+        print_status(&r.u.status.job);
     net_close(c);
     return 0;
 }

@@ -493,8 +493,10 @@ static int send_frame(net_conn *c, const proto_msg *m, const int *fds,
                       uint32_t nfds, int stall_ms, client_err *e)
 {
     proto_err perr;
+    proto_msg mv = *m;
 
-    if (proto_encode(&c->out, m, &perr) < 0) {
+    mv.version = c->version;    /* 0 before HELLO_OK: HELLO's one layout */
+    if (proto_encode(&c->out, &mv, &perr) < 0) {
         /* the codec checks what we send as the server would: our bug, or
          * an option the command line let through */
         client_err_set(e, perr.code == PROTO_E_INTERNAL ? EX_OSERR : EX_SOFTWARE,
@@ -594,8 +596,8 @@ int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
         proto_err perr;
         if (c->roff == c->rlen)
             c->roff = c->rlen = 0;
-        int r = proto_frame_decode(c->rbuf + c->roff, c->rlen - c->roff, m,
-                                   &used, &perr);
+        int r = proto_frame_decode(c->rbuf + c->roff, c->rlen - c->roff,
+                                   c->version, m, &used, &perr);
         if (r > 0) {
             if (proto_type_from_client(m->type)) {
                 client_err_set(e, EX_PROTOCOL, "%s: protocol error: the server "

@@ -42,28 +42,33 @@ void conn_configure(int output_budget_mib)
 }
 
 void conn_identify(int fd, int is_unix, const void *addr, unsigned addrlen,
-                   char owner[64], char peer[80])
+                   char owner[CONN_OWNER_MAX], char peer[80], ident *who)
 {
+    memset(who, 0, sizeof *who);
     if (is_unix) {
         struct ucred cr;
         socklen_t cl = sizeof cr;
         if (getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &cr, &cl) == 0) {
-            snprintf(owner, 64, "uid:%u", (unsigned)cr.uid);
-            snprintf(peer, 80, "unix(uid %u, pid %d)", (unsigned)cr.uid, (int)cr.pid);
+            ident_from_uid(cr.uid, cr.gid, PROTO_OWNER_UNIX, who);
+            snprintf(owner, CONN_OWNER_MAX, "%s", who->user);
+            snprintf(peer, 80, "unix(%s, pid %d)", who->user, (int)cr.pid);
         } else {
-            snprintf(owner, 64, "unix");
+            /* not expected on Linux; such a peer is nobody's */
+            ident_anonymous(who);
+            snprintf(owner, CONN_OWNER_MAX, "unix");
             snprintf(peer, 80, "unix");
         }
     } else {
         char host[INET6_ADDRSTRLEN] = "?", port[8] = "?";
         getnameinfo(addr, (socklen_t)addrlen, host, sizeof host, port, sizeof port,
                     NI_NUMERICHOST | NI_NUMERICSERV);
-        snprintf(owner, 64, "tcp:%s", host);
+        snprintf(owner, CONN_OWNER_MAX, "tcp:%s", host);
         snprintf(peer, 80, "%s:%s", host, port);
     }
 }
 
-conn *conn_new(int fd, int is_unix, const char *owner, const char *peer)
+conn *conn_new(int fd, int is_unix, const char *owner, const char *peer,
+               const ident *who)
 {
     conn *c = calloc(1, sizeof *c);
     if (!c)
@@ -76,6 +81,7 @@ conn *conn_new(int fd, int is_unix, const char *owner, const char *peer)
     c->created_ms = c->last_rx_ms = jobs_now_ms();
     snprintf(c->owner, sizeof c->owner, "%s", owner);
     snprintf(c->peer, sizeof c->peer, "%s", peer);
+    c->who = *who;
     proto_buf_init(&c->out, PROTO_MAX_OUTPUT_BYTES);
     if (!is_unix) {
         int one = 1;
@@ -313,6 +319,7 @@ int conn_send(conn *c, proto_msg *m)
 {
     proto_err err;
     size_t before = proto_buf_size(&c->out);
+    m->version = c->version;    /* 0 before HELLO_OK: the latest */
     int rc = proto_encode(&c->out, m, &err);
     C.out_total += proto_buf_size(&c->out) - before;
     c->tx_queued += proto_buf_size(&c->out) - before;

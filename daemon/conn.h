@@ -14,11 +14,15 @@
 #include <stdint.h>
 #include <sys/types.h>
 
+#include "daemon/ident.h"
 #include "daemon/jobs.h"
 #include "daemon/spool.h"
 #include "proto/proto.h"
 
 enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
+
+/* A connection-cap key: a user name, or "tcp:" and an IPv6 address. */
+#define CONN_OWNER_MAX (PROTO_MAX_USER + 8)
 
 typedef struct stream {
     job *j;
@@ -40,8 +44,13 @@ typedef struct conn {
     int is_unix;
     uint16_t version;           /* chosen at HELLO */
     enum conn_state state;
-    char owner[64];
+    char owner[CONN_OWNER_MAX];             /* the key of the per-owner connection cap
+                                 * at accept: the user on the Unix socket,
+                                 * "tcp:ADDR" on TCP */
     char peer[80];
+    ident who;                  /* the user it acts as: on the Unix socket
+                                 * from accept, on TCP from HELLO (until
+                                 * then who.user is empty) */
     uint8_t *rbuf;
     size_t rlen, rcap;
     proto_buf out;
@@ -86,14 +95,16 @@ void conn_setup(int ep);
 /* The output budget of all connections (config output_budget, MiB). */
 void conn_configure(int output_budget_mib);
 
-/* Fills owner ("uid:N" on the Unix socket, "tcp:ADDR" on TCP) and peer (a
- * name for the log) for an accepted socket. */
+/* Fills owner (the user on the Unix socket, "tcp:ADDR" on TCP), peer (a
+ * name for the log) and, on the Unix socket, who (the peer's user; on TCP
+ * who is left empty for HELLO) for an accepted socket. */
 void conn_identify(int fd, int is_unix, const void *addr, unsigned addrlen,
-                   char owner[64], char peer[80]);
+                   char owner[CONN_OWNER_MAX], char peer[80], ident *who);
 
 /* A new connection in HANDSHAKE for fd, registered and in the epoll set;
  * NULL (fd left open) when out of memory or epoll refuses. */
-conn *conn_new(int fd, int is_unix, const char *owner, const char *peer);
+conn *conn_new(int fd, int is_unix, const char *owner, const char *peer,
+               const ident *who);
 
 /* Unregisters and frees c: its socket, buffers and parked descriptors. Its
  * streams and upload must be gone already (server.c closes them). */

@@ -25,6 +25,7 @@
 #include <unistd.h>
 
 #include "daemon/daemon.h"
+#include "daemon/ident.h"
 #include "daemon/jobs.h"
 #include "daemon/log.h"
 #include "exrio/exrio.h"
@@ -367,11 +368,28 @@ static int recover_lost_tiles(job *j)
     return j->m.state == PROTO_JOB_QUEUED;
 }
 
+/* A job of a spool older than users: its owner "uid:N" becomes that
+ * user, "tcp:ADDR" (an address, no user) the anonymous one. */
+static void recover_owner(spool_meta *m)
+{
+    ident who;
+    if (!strncmp(m->owner, "uid:", 4))
+        ident_from_uid(strtoll(m->owner + 4, NULL, 10), -1, PROTO_OWNER_UNIX, &who);
+    else if (!strncmp(m->owner, "tcp:", 4) || !m->owner[0])
+        ident_anonymous(&who);
+    else
+        return;
+    snprintf(m->owner, sizeof m->owner, "%s", who.user);
+    m->owner_uid = who.uid;
+    m->owner_auth = who.auth;
+}
+
 static void recover_one(void *ctx, const spool_meta *sm)
 {
     char err[512];
     int *n = ctx;
     spool_meta mm = *sm, *m = &mm;
+    recover_owner(m);
     if (recover_isa(m, err, sizeof err) < 0) {
         log_warnx("spool: job %" PRIu64 ": %s; left alone", m->id, err);
         return;
@@ -1525,6 +1543,9 @@ static void snapshot_at(job *j, jobs_snapshot *s, int numbered)
     snprintf(s->scene_name, sizeof s->scene_name, "%s", j->m.scene_name);
     snprintf(s->message, sizeof s->message, "%s", j->m.message);
     snprintf(s->owner, sizeof s->owner, "%s", j->m.owner);
+    i->owner = proto_str_from(s->owner);
+    i->owner_uid = j->m.owner_uid;
+    i->owner_auth = j->m.owner_auth;
     i->job_id = j->m.id;
     i->priority = j->m.priority;
     i->tiles_done = spool_tiles_count(j->tiles);

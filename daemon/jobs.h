@@ -122,7 +122,7 @@ typedef struct jobs_snapshot {
     char label[PROTO_MAX_LABEL + 1];
     char scene_name[PROTO_MAX_NAME + 1];
     char message[PROTO_MAX_MESSAGE];
-    char owner[64];
+    char owner[PROTO_MAX_USER + 1];
 } jobs_snapshot;
 
 int jobs_snapshot_get(uint64_t id, jobs_snapshot *out);

@@ -75,7 +75,7 @@ static void on_list(conn *c, const proto_msg *m)
 
 static int owner_may_change(const conn *c, const jobs_snapshot *s)
 {
-    return !strcmp(c->owner, s->owner) || !strcmp(c->owner, "uid:0");
+    return c->who.admin || !strcmp(c->who.user, s->owner);
 }
 
 static void on_request(conn *c, const proto_msg *m)
@@ -111,8 +111,8 @@ static void on_request(conn *c, const proto_msg *m)
             memset(&r, 0, sizeof r);
             r.type = PROTO_STATUS_REPLY;
             r.tag = m->tag;
-            r.u.status = snap->info;
-            r.u.status.state = conn_state_shown(c, snap->info.state);
+            r.u.status.job = snap->info;
+            r.u.status.job.state = conn_state_shown(c, snap->info.state);
             conn_send(c, &r);
         }
         free(snap);
@@ -135,7 +135,7 @@ static void on_request(conn *c, const proto_msg *m)
                           id, snap->owner);
         } else if (m->type == PROTO_CANCEL) {
             char why[96];
-            snprintf(why, sizeof why, "cancelled by %s", c->owner);
+            snprintf(why, sizeof why, "cancelled by %s", c->who.user);
             rc = jobs_cancel(id, why, &state, &err);
         } else {
             rc = jobs_set_priority(id, m->u.set_priority.priority, &state, &err);
@@ -179,12 +179,18 @@ static void on_hello(conn *c, const proto_msg *m)
         c->closing = 1;
         return;
     }
+    if (!c->is_unix)
+        ident_anonymous(&c->who);
     proto_msg r = {.type = PROTO_HELLO_OK, .tag = m->tag};
     c->version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
     r.u.hello_ok.version = c->version;
     char sw[PROTO_MAX_SOFTWARE];
     snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
     r.u.hello_ok.software = proto_str_from(sw);
+    r.u.hello_ok.user = proto_str_from(c->who.user);
+    r.u.hello_ok.uid = c->who.uid;
+    r.u.hello_ok.auth = c->who.auth;
+    r.u.hello_ok.flags = c->who.admin ? PROTO_HELLO_ADMIN : 0;
     conn_send(c, &r);
     c->state = C_READY;
     log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
@@ -288,7 +294,8 @@ void request_input(conn *c)
             }
         }
         proto_msg m;
-        if (proto_decode(&h, c->rbuf + pos + PROTO_HEADER_SIZE, &m, &err) < 0) {
+        if (proto_decode(&h, c->rbuf + pos + PROTO_HEADER_SIZE, c->version,
+                         &m, &err) < 0) {
             /* before HELLO_OK and inside an upload every error ends the
              * connection (PROTOCOL.md 5.1) */
             if (c->state != C_READY)

@@ -234,8 +234,9 @@ static void accept_on(int lfd, int is_unix)
                 log_warn("accept");
             return;
         }
-        char owner[64], peer[80];
-        conn_identify(fd, is_unix, &ss, sl, owner, peer);
+        char owner[CONN_OWNER_MAX], peer[80];
+        ident who;
+        conn_identify(fd, is_unix, &ss, sl, owner, peer, &who);
         const char *why = refusal(owner);
         if (why) {
             /* a short, best-effort refusal, then close */
@@ -256,7 +257,7 @@ static void accept_on(int lfd, int is_unix)
             close(fd);
             continue;
         }
-        conn *c = conn_new(fd, is_unix, owner, peer);
+        conn *c = conn_new(fd, is_unix, owner, peer, &who);
         if (!c) {
             close(fd);
             continue;

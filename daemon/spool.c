@@ -525,6 +525,8 @@ static char *meta_json(const spool_meta *m)
     json_object_set_new(o, "label", json_string(m->label));
     json_object_set_new(o, "scene_name", json_string(m->scene_name));
     json_object_set_new(o, "owner", json_string(m->owner));
+    json_object_set_new(o, "owner_uid", json_integer(m->owner_uid));
+    json_object_set_new(o, "owner_auth", json_integer(m->owner_auth));
     json_object_set_new(o, "client_token", json_integer((json_int_t)m->client_token));
     json_object_set_new(o, "submitted_ms", json_integer(m->submitted_ms));
     json_object_set_new(o, "started_ms", json_integer(m->started_ms));
@@ -593,6 +595,11 @@ static int meta_parse(const char *text, size_t n, spool_meta *m)
         goto out;
     if (json_object_get(o, "embree_isa") &&
         copy_str(m->isa, sizeof m->isa, json_object_get(o, "embree_isa")) < 0)
+        goto out;
+    m->owner_uid = json_object_get(o, "owner_uid") ? GETI("owner_uid") : -1;
+    m->owner_auth = (uint8_t)GETI("owner_auth");
+    if (m->owner_uid < -1 || m->owner_uid > UINT32_MAX ||
+        GETI("owner_auth") < 0 || GETI("owner_auth") > PROTO_OWNER_AUTH_MAX)
         goto out;
     m->client_token = (uint64_t)GETI("client_token");
     m->submitted_ms = GETI("submitted_ms");

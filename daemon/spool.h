@@ -34,7 +34,11 @@ typedef struct spool_meta {
     int32_t priority;
     char label[PROTO_MAX_LABEL + 1];
     char scene_name[PROTO_MAX_NAME + 1];
-    char owner[64];                 /* "uid:1000" or "tcp:127.0.0.1" */
+    char owner[PROTO_MAX_USER + 1]; /* user name (PROTOCOL.md 9.1); a
+                                     * spool older than users has "uid:N"
+                                     * or "tcp:ADDR" (jobs.c converts) */
+    int64_t owner_uid;              /* -1: none known */
+    uint8_t owner_auth;             /* enum proto_owner_auth */
     uint64_t client_token;
     int64_t submitted_ms, started_ms, finished_ms;
     uint64_t elapsed_ms;            /* rendering time, summed over runs */

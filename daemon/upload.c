@@ -149,7 +149,7 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
         conn_send_error(c, m->tag, 0, PROTO_E_TOO_LARGE, "SUBMIT: upload too large");
         return;
     }
-    uint64_t same = jobs_find_token(c->owner, sb->client_token);
+    uint64_t same = jobs_find_token(c->who.user, sb->client_token);
     if (same) {
         /* the job exists already: no upload, whatever the files are now;
          * stream it if asked */
@@ -166,7 +166,7 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
         return;
     }
     proto_err qerr;
-    if (jobs_may_queue(c->owner, &qerr) < 0) {
+    if (jobs_may_queue(c->who.user, &qerr) < 0) {
         conn_close_fds(files, nfiles);
         conn_send_err(c, m->tag, 0, &qerr);
         return;
@@ -193,7 +193,9 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
              (int)sb->scene_name.len, sb->scene_name.ptr);
     if (!mt->scene_name[0])
         snprintf(mt->scene_name, sizeof mt->scene_name, "scene.json");
-    snprintf(mt->owner, sizeof mt->owner, "%s", c->owner);
+    snprintf(mt->owner, sizeof mt->owner, "%s", c->who.user);
+    mt->owner_uid = c->who.uid;
+    mt->owner_auth = c->who.auth;
     mt->client_token = sb->client_token;
     mt->ov_width = (int32_t)sb->width;
     mt->ov_height = (int32_t)sb->height;

@@ -73,9 +73,16 @@
 #define PROTO_MAX_UPLOAD_BYTES  (2ull * RT_MAX_MESH_BYTES)
 
 /* Priorities: higher runs first; a small symmetric range is all a queue of
- * a few hundred jobs needs. */
+ * a few hundred jobs needs. Users choose within it; an admin may raise a
+ * job above it, to PROTO_MAX_ADMIN_PRIORITY (version 4), which puts it
+ * ahead of every user's fair share (docs/SCHEDULING.md). */
 #define PROTO_MIN_PRIORITY      (-100)
 #define PROTO_MAX_PRIORITY      100
+#define PROTO_MAX_ADMIN_PRIORITY 1000
+
+/* A user name as jobs record it: POSIX allows 32 bytes in practice
+ * (useradd), token names follow the same rule; 64 leaves room. */
+#define PROTO_MAX_USER          64u
 
 /* Tile side used when SUBMIT leaves it 0: a good balance of scheduling
  * granularity and per-chunk overhead at typical resolutions. */

@@ -34,10 +34,14 @@
                              PROTO_MAX_ATTACHMENTS * ATTACHMENT_MAX)
 #define JOB_INFO_FIXED      85u
 #define JOB_INFO_MIN        (JOB_INFO_FIXED + 3u * 2u)
+/* version 4 adds the owner (string), its uid (8), auth and flags (1 each) */
+#define JOB_INFO_V4         (STR_SIZE(PROTO_MAX_USER) + 10u)
 #define JOB_INFO_MAX        (JOB_INFO_FIXED + STR_SIZE(PROTO_MAX_LABEL) + \
                              STR_SIZE(PROTO_MAX_NAME) + \
-                             STR_SIZE(PROTO_MAX_MESSAGE))
-#define LIST_REPLY_MAX      (8u + PROTO_MAX_LIST_JOBS * JOB_INFO_MAX)
+                             STR_SIZE(PROTO_MAX_MESSAGE) + JOB_INFO_V4)
+#define LIST_REPLY_MAX      (12u + PROTO_MAX_LIST_JOBS * JOB_INFO_MAX)
+#define LIST_MAX            (12u + STR_SIZE(PROTO_MAX_USER))
+#define ADMIN_REPLY_MAX     (68u + STR_SIZE(PROTO_MAX_SOFTWARE))
 #define TILE_MAX            (16u + BLOB_SIZE(PROTO_MAX_TILE_BYTES))
 
 /* Offsets within the upload may not pass the largest possible upload. */
@@ -59,31 +63,34 @@ struct type_info {
     uint8_t extensible;     /* later versions may append fields */
     uint32_t max_len;
     const char *name;
+    uint16_t since;         /* the first version that has it (0: 1) */
 };
 
 static const struct type_info type_table[] = {
-    { PROTO_HELLO,        1, 1, PROTO_MAX_HANDSHAKE, "HELLO" },
-    { PROTO_PING,         1, 0, 8, "PING" },
-    { PROTO_SUBMIT,       1, 0, SUBMIT_MAX, "SUBMIT" },
-    { PROTO_DATA,         1, 0, 8u + BLOB_SIZE(PROTO_MAX_DATA_CHUNK), "DATA" },
-    { PROTO_SUBMIT_END,   1, 0, 0, "SUBMIT_END" },
-    { PROTO_ATTACH,       1, 0, 12u + BLOB_SIZE(PROTO_MAX_BITMAP_BYTES), "ATTACH" },
-    { PROTO_STATUS,       1, 0, 8, "STATUS" },
-    { PROTO_LIST,         1, 0, 4, "LIST" },
-    { PROTO_CANCEL,       1, 0, 8, "CANCEL" },
-    { PROTO_SET_PRIORITY, 1, 0, 12, "SET_PRIORITY" },
-    { PROTO_ERROR,        0, 1, PROTO_MAX_HANDSHAKE, "ERROR" },
-    { PROTO_HELLO_OK,     0, 1, PROTO_MAX_HANDSHAKE, "HELLO_OK" },
-    { PROTO_PONG,         0, 0, 8, "PONG" },
-    { PROTO_READY,        0, 0, 8, "READY" },
-    { PROTO_ACCEPTED,     0, 0, 16, "ACCEPTED" },
-    { PROTO_IMAGE_INFO,   0, 0, 43, "IMAGE_INFO" },
-    { PROTO_TILE,         0, 0, TILE_MAX, "TILE" },
-    { PROTO_PROGRESS,     0, 0, 45, "PROGRESS" },
-    { PROTO_END,          0, 0, 25u + STR_SIZE(PROTO_MAX_MESSAGE), "END" },
-    { PROTO_STATUS_REPLY, 0, 0, JOB_INFO_MAX, "STATUS_REPLY" },
-    { PROTO_LIST_REPLY,   0, 0, LIST_REPLY_MAX, "LIST_REPLY" },
-    { PROTO_OK,           0, 0, 9, "OK" },
+    { PROTO_HELLO,        1, 1, PROTO_MAX_HANDSHAKE, "HELLO", 1 },
+    { PROTO_PING,         1, 0, 8, "PING", 1 },
+    { PROTO_SUBMIT,       1, 0, SUBMIT_MAX, "SUBMIT", 1 },
+    { PROTO_DATA,         1, 0, 8u + BLOB_SIZE(PROTO_MAX_DATA_CHUNK), "DATA", 1 },
+    { PROTO_SUBMIT_END,   1, 0, 0, "SUBMIT_END", 1 },
+    { PROTO_ATTACH,       1, 0, 12u + BLOB_SIZE(PROTO_MAX_BITMAP_BYTES), "ATTACH", 1 },
+    { PROTO_STATUS,       1, 0, 8, "STATUS", 1 },
+    { PROTO_LIST,         1, 0, LIST_MAX, "LIST", 1 },
+    { PROTO_CANCEL,       1, 0, 8, "CANCEL", 1 },
+    { PROTO_SET_PRIORITY, 1, 0, 12, "SET_PRIORITY", 1 },
+    { PROTO_ADMIN,        1, 0, 1, "ADMIN", 4 },
+    { PROTO_ERROR,        0, 1, PROTO_MAX_HANDSHAKE, "ERROR", 1 },
+    { PROTO_HELLO_OK,     0, 1, PROTO_MAX_HANDSHAKE, "HELLO_OK", 1 },
+    { PROTO_PONG,         0, 0, 8, "PONG", 1 },
+    { PROTO_READY,        0, 0, 8, "READY", 1 },
+    { PROTO_ACCEPTED,     0, 0, 16, "ACCEPTED", 1 },
+    { PROTO_IMAGE_INFO,   0, 0, 43, "IMAGE_INFO", 1 },
+    { PROTO_TILE,         0, 0, TILE_MAX, "TILE", 1 },
+    { PROTO_PROGRESS,     0, 0, 45, "PROGRESS", 1 },
+    { PROTO_END,          0, 0, 25u + STR_SIZE(PROTO_MAX_MESSAGE), "END", 1 },
+    { PROTO_STATUS_REPLY, 0, 0, JOB_INFO_MAX + 4u, "STATUS_REPLY", 1 },
+    { PROTO_LIST_REPLY,   0, 0, LIST_REPLY_MAX, "LIST_REPLY", 1 },
+    { PROTO_OK,           0, 0, 9, "OK", 1 },
+    { PROTO_ADMIN_REPLY,  0, 0, ADMIN_REPLY_MAX, "ADMIN_REPLY", 4 },
 };
 
 static const struct type_info *type_find(uint16_t type)
@@ -348,6 +355,7 @@ typedef struct codec {
     proto_buf *out;         /* writing */
     proto_err *err;
     int failed;
+    uint16_t version;       /* the layout: the protocol version */
     const char *msg_name;   /* prefixes every message */
     char item[32];          /* "attachments[3]." inside arrays */
 } codec;
@@ -751,11 +759,40 @@ static void visit_hello(codec *c, proto_hello *m)
     want_u(c, m->max_version, m->min_version, UINT16_MAX, "max version");
 }
 
+/* A user name: a line string of at most PROTO_MAX_USER bytes. */
+static void c_user(codec *c, proto_str *s, const char *what)
+{
+    c_str(c, s, PROTO_MAX_USER, STR_LINE, what);
+}
+
+/* The range of uids: -1 for none, else what uid_t holds. */
+static void want_uid(codec *c, int64_t uid, const char *what)
+{
+    want_i(c, uid, -1, UINT32_MAX, what);
+}
+
+/* The highest priority a message of c's version may carry. */
+static int32_t max_priority(const codec *c)
+{
+    return c->version >= 4 ? PROTO_MAX_ADMIN_PRIORITY : PROTO_MAX_PRIORITY;
+}
+
+/* HELLO_OK is read before the version is settled: its own version field
+ * says whether the identity that version 4 adds follows. */
 static void visit_hello_ok(codec *c, proto_hello_ok *m)
 {
     c_u16(c, &m->version, "version");
     c_str(c, &m->software, PROTO_MAX_SOFTWARE, STR_LINE, "software");
     want_u(c, m->version, 1, UINT16_MAX, "version");
+    if (m->version >= 4 && !c->failed) {
+        c_user(c, &m->user, "user");
+        c_i64(c, &m->uid, "uid");
+        c_u8(c, &m->auth, "auth");
+        c_u8(c, &m->flags, "flags");
+        want_uid(c, m->uid, "uid");
+        want_max(c, m->auth, PROTO_OWNER_AUTH_MAX, "auth");
+        want_flags(c, m->flags, PROTO_HELLO_ADMIN, "flags");
+    }
 }
 
 static void visit_ping(codec *c, proto_ping *m)
@@ -815,7 +852,7 @@ static void visit_submit(codec *c, proto_submit *m)
      * connection, where the codec cannot tell */
     want_flags(c, m->flags, PROTO_STREAM_TILES | PROTO_STREAM_PROGRESS |
                PROTO_SUBMIT_FILES, "flags");
-    want_i(c, m->priority, PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, "priority");
+    want_i(c, m->priority, PROTO_MIN_PRIORITY, max_priority(c), "priority");
     want_u(c, m->width, 0, RT_MAX_RESOLUTION, "width");
     want_u(c, m->height, 0, RT_MAX_RESOLUTION, "height");
     want_u(c, m->spp, 0, RT_MAX_SPP, "spp");
@@ -861,6 +898,13 @@ static void visit_list(codec *c, proto_list *m)
         all |= 1u << s;
     c_u32(c, &m->state_mask, "state mask");
     want_flags(c, m->state_mask, all, "state mask");
+    if (c->version >= 4) {
+        c_u32(c, &m->flags, "flags");
+        c_u32(c, &m->limit, "limit");
+        c_user(c, &m->user, "user");
+        want_flags(c, m->flags, PROTO_LIST_MINE, "flags");
+        want_max(c, m->limit, PROTO_MAX_LIST_JOBS, "limit");
+    }
 }
 
 static void visit_set_priority(codec *c, proto_set_priority *m)
@@ -868,7 +912,7 @@ static void visit_set_priority(codec *c, proto_set_priority *m)
     c_u64(c, &m->job_id, "job id");
     c_i32(c, &m->priority, "priority");
     want_job(c, m->job_id);
-    want_i(c, m->priority, PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, "priority");
+    want_i(c, m->priority, PROTO_MIN_PRIORITY, max_priority(c), "priority");
 }
 
 static void visit_error(codec *c, proto_error *m)
@@ -1001,9 +1045,18 @@ static void visit_job_info(codec *c, proto_job_info *m)
     c_str(c, &m->label, PROTO_MAX_LABEL, STR_LINE, "label");
     c_str(c, &m->scene_name, PROTO_MAX_NAME, STR_NAME, "scene name");
     c_str(c, &m->message, PROTO_MAX_MESSAGE, STR_TEXT, "message");
+    if (c->version >= 4) {
+        c_user(c, &m->owner, "owner");
+        c_i64(c, &m->owner_uid, "owner uid");
+        c_u8(c, &m->owner_auth, "owner auth");
+        c_u8(c, &m->flags, "flags");
+        want_uid(c, m->owner_uid, "owner uid");
+        want_max(c, m->owner_auth, PROTO_OWNER_AUTH_MAX, "owner auth");
+        want_flags(c, m->flags, PROTO_JOB_HIDDEN, "flags");
+    }
 
     want_job(c, m->job_id);
-    want_i(c, m->priority, PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, "priority");
+    want_i(c, m->priority, PROTO_MIN_PRIORITY, max_priority(c), "priority");
     want_tiles(c, m->tiles_done, m->tiles_total);
     want_u(c, m->width, 1, RT_MAX_RESOLUTION, "width");
     want_u(c, m->height, 1, RT_MAX_RESOLUTION, "height");
@@ -1015,6 +1068,16 @@ static void visit_job_info(codec *c, proto_job_info *m)
     want_state(c, m->state, PROTO_JOB_QUEUED, "state");
 }
 
+static void visit_status_reply(codec *c, proto_status_reply *m)
+{
+    visit_job_info(c, &m->job);
+    if (c->version >= 4) {
+        c_u32(c, &m->host_flags, "host flags");
+        want_flags(c, m->host_flags, PROTO_HOST_PAUSED | PROTO_HOST_DRAINING,
+                   "host flags");
+    }
+}
+
 static void visit_list_reply(codec *c, proto_list_reply *m)
 {
     uint32_t i;
@@ -1022,6 +1085,11 @@ static void visit_list_reply(codec *c, proto_list_reply *m)
 
     c_u32(c, &m->total, "total");
     c_u32(c, &m->count, "count");
+    if (c->version >= 4) {
+        c_u32(c, &m->host_flags, "host flags");
+        want_flags(c, m->host_flags, PROTO_HOST_PAUSED | PROTO_HOST_DRAINING,
+                   "host flags");
+    }
     want_count(c, m->count, PROTO_MAX_LIST_JOBS, JOB_INFO_MIN, "count");
     want_u(c, m->count, 0, m->total, "count");
     if (c->failed)
@@ -1049,6 +1117,7 @@ static void visit_list_reply(codec *c, proto_list_reply *m)
     c->item[0] = '\0';
     if (!c->writing && !c->failed) {
         m->jobs = NULL;
+        m->version = c->version;
         m->records.ptr = c->in + start;
         m->records.len = (uint32_t)(c->pos - start);
     }
@@ -1060,6 +1129,34 @@ static void visit_ok(codec *c, proto_ok *m)
     c_u8(c, &m->state, "state");
     want_job(c, m->job_id);
     want_state(c, m->state, PROTO_JOB_QUEUED, "state");
+}
+
+static void visit_admin(codec *c, proto_admin *m)
+{
+    c_u8(c, &m->op, "op");
+    want_u(c, m->op, 1, PROTO_ADMIN_OP_MAX, "op");
+}
+
+static void visit_admin_reply(codec *c, proto_admin_reply *m)
+{
+    c_u32(c, &m->host_flags, "host flags");
+    c_u32(c, &m->workers, "workers");
+    c_u32(c, &m->busy, "busy");
+    c_u32(c, &m->queued, "queued");
+    c_u32(c, &m->running, "running");
+    c_u32(c, &m->blocked, "blocked");
+    c_u32(c, &m->done, "done");
+    c_u32(c, &m->failed, "failed");
+    c_u32(c, &m->cancelled, "cancelled");
+    c_u32(c, &m->connections, "connections");
+    c_u32(c, &m->users, "users");
+    c_u64(c, &m->uptime_ms, "uptime");
+    c_u64(c, &m->tiles_rendered, "tiles rendered");
+    c_u64(c, &m->rays, "rays");
+    c_str(c, &m->software, PROTO_MAX_SOFTWARE, STR_LINE, "software");
+    want_flags(c, m->host_flags, PROTO_HOST_PAUSED | PROTO_HOST_DRAINING,
+               "host flags");
+    want_u(c, m->busy, 0, m->workers, "busy");
 }
 
 /* Walks the payload of m->type in either direction. */
@@ -1085,9 +1182,11 @@ static void visit(codec *c, proto_msg *m)
     case PROTO_TILE:            visit_tile(c, &m->u.tile); break;
     case PROTO_PROGRESS:        visit_progress(c, &m->u.progress); break;
     case PROTO_END:             visit_end(c, &m->u.end); break;
-    case PROTO_STATUS_REPLY:    visit_job_info(c, &m->u.status); break;
+    case PROTO_STATUS_REPLY:    visit_status_reply(c, &m->u.status); break;
     case PROTO_LIST_REPLY:      visit_list_reply(c, &m->u.list_reply); break;
     case PROTO_OK:              visit_ok(c, &m->u.ok); break;
+    case PROTO_ADMIN:           visit_admin(c, &m->u.admin); break;
+    case PROTO_ADMIN_REPLY:     visit_admin_reply(c, &m->u.admin_reply); break;
     default:
         fail(c, PROTO_E_UNKNOWN_TYPE, "unknown message type 0x%04x", m->type);
         break;
@@ -1096,18 +1195,39 @@ static void visit(codec *c, proto_msg *m)
 
 /* --- entry points ---------------------------------------------------- */
 
-int proto_decode(const proto_header *h, const uint8_t *payload, proto_msg *m,
-                 proto_err *err)
+/* The type's entry, or NULL when version does not define it. */
+static const struct type_info *type_in(uint16_t type, uint16_t version)
 {
-    const struct type_info *t = type_find(h->type);
+    const struct type_info *t = type_find(type);
+    return t && t->since <= version ? t : NULL;
+}
+
+static void unknown_type(uint16_t type, uint16_t version, proto_err *err)
+{
+    const struct type_info *t = type_find(type);
+    if (t)
+        proto_err_set(err, PROTO_E_UNKNOWN_TYPE, "%s is protocol version %u's; "
+                      "this connection speaks version %u", t->name, t->since,
+                      version);
+    else
+        proto_err_set(err, PROTO_E_UNKNOWN_TYPE, "unknown message type 0x%04x",
+                      type);
+}
+
+int proto_decode(const proto_header *h, const uint8_t *payload,
+                 uint16_t version, proto_msg *m, proto_err *err)
+{
+    if (version == 0)
+        version = PROTO_VERSION;
+    const struct type_info *t = type_in(h->type, version);
     codec c;
 
     memset(m, 0, sizeof *m);
     m->type = h->type;
     m->tag = h->tag;
+    m->version = version;
     if (!t) {
-        proto_err_set(err, PROTO_E_UNKNOWN_TYPE, "unknown message type 0x%04x",
-                      h->type);
+        unknown_type(h->type, version, err);
         return -1;
     }
     if (h->len > t->max_len) {
@@ -1126,6 +1246,7 @@ int proto_decode(const proto_header *h, const uint8_t *payload, proto_msg *m,
     c.in = payload;
     c.in_len = h->len;
     c.err = err;
+    c.version = version;
     c.msg_name = t->name;
     visit(&c, m);
     if (!c.failed && c.pos != c.in_len && !t->extensible)
@@ -1141,8 +1262,8 @@ int proto_decode(const proto_header *h, const uint8_t *payload, proto_msg *m,
     return 0;
 }
 
-int proto_frame_decode(const uint8_t *buf, size_t avail, proto_msg *m,
-                       size_t *used, proto_err *err)
+int proto_frame_decode(const uint8_t *buf, size_t avail, uint16_t version,
+                       proto_msg *m, size_t *used, proto_err *err)
 {
     proto_header h;
 
@@ -1155,7 +1276,7 @@ int proto_frame_decode(const uint8_t *buf, size_t avail, proto_msg *m,
     *used = PROTO_HEADER_SIZE + (size_t)h.len;
     if (avail - PROTO_HEADER_SIZE < h.len)
         return 0;
-    if (proto_decode(&h, buf + PROTO_HEADER_SIZE, m, err) < 0)
+    if (proto_decode(&h, buf + PROTO_HEADER_SIZE, version, m, err) < 0)
         return -1;
     return 1;
 }
@@ -1172,6 +1293,7 @@ int proto_list_job(const proto_list_reply *r, size_t *cursor,
     c.in = r->records.ptr;
     c.in_len = r->records.len;
     c.pos = *cursor;
+    c.version = r->version ? r->version : PROTO_VERSION;
     c.msg_name = "LIST_REPLY";
     visit_job_info(&c, out);
     if (c.failed)
@@ -1182,7 +1304,8 @@ int proto_list_job(const proto_list_reply *r, size_t *cursor,
 
 int proto_encode(proto_buf *b, const proto_msg *m, proto_err *err)
 {
-    const struct type_info *t = type_find(m->type);
+    uint16_t version = m->version ? m->version : PROTO_VERSION;
+    const struct type_info *t = type_in(m->type, version);
     size_t start = proto_buf_size(b), len;
     uint8_t hdr[PROTO_HEADER_SIZE];
     proto_header h;
@@ -1190,8 +1313,7 @@ int proto_encode(proto_buf *b, const proto_msg *m, proto_err *err)
     codec c;
 
     if (!t) {
-        proto_err_set(err, PROTO_E_UNKNOWN_TYPE, "unknown message type 0x%04x",
-                      m->type);
+        unknown_type(m->type, version, err);
         return -1;
     }
     h.type = m->type;
@@ -1204,6 +1326,7 @@ int proto_encode(proto_buf *b, const proto_msg *m, proto_err *err)
     c.writing = 1;
     c.out = b;
     c.err = err;
+    c.version = version;
     c.msg_name = t->name;
     copy = *m;          /* the visitor takes a mutable message */
     give(&c, hdr, sizeof hdr);

@@ -31,7 +31,7 @@
 
 #define PROTO_MAGIC         "TSRP"      /* 4 bytes, first in every frame */
 #define PROTO_VERSION_MIN   1           /* the versions this code speaks */
-#define PROTO_VERSION       3
+#define PROTO_VERSION       4
 #define PROTO_HEADER_SIZE   16
 
 #define PROTO_TCP_PORT      7411
@@ -50,6 +50,8 @@ enum proto_type {
     PROTO_LIST          = 0x08,
     PROTO_CANCEL        = 0x09,
     PROTO_SET_PRIORITY  = 0x0a,
+    PROTO_ADMIN         = 0x0b,     /* version 4 */
+    PROTO_USAGE         = 0x0c,     /* version 4 */
 
     PROTO_ERROR         = 0x40,
     PROTO_HELLO_OK      = 0x41,
@@ -62,7 +64,9 @@ enum proto_type {
     PROTO_END           = 0x48,
     PROTO_STATUS_REPLY  = 0x49,
     PROTO_LIST_REPLY    = 0x4a,
-    PROTO_OK            = 0x4b
+    PROTO_OK            = 0x4b,
+    PROTO_ADMIN_REPLY   = 0x4c,     /* version 4 */
+    PROTO_USAGE_REPLY   = 0x4d      /* version 4 */
 };
 
 /* Error codes carried by ERROR and by proto_err. */
@@ -133,8 +137,45 @@ _Static_assert(PROTO_DEFAULT_COMPRESSION == PROTO_COMPRESS_RLE,
 /* ACCEPTED.flags: the client token matched a job that already exists. */
 #define PROTO_ACCEPTED_EXISTING 0x1u
 
-/* HELLO.auth_method values. */
-#define PROTO_AUTH_NONE         0
+/* HELLO.auth_method values (PROTOCOL.md 4.1). */
+#define PROTO_AUTH_NONE         0   /* the Unix socket's peer, or anonymous */
+#define PROTO_AUTH_MUNGE        1   /* version 4: a MUNGE credential */
+#define PROTO_AUTH_TOKEN        2   /* version 4: a bearer token, TLS only */
+#define PROTO_AUTH_MAX          2
+
+/* How an owner was identified (HELLO_OK.auth, proto_job_info.owner_auth):
+ * version 4. */
+enum proto_owner_auth {
+    PROTO_OWNER_NONE    = 0,    /* anonymous */
+    PROTO_OWNER_UNIX    = 1,    /* SO_PEERCRED on the Unix socket */
+    PROTO_OWNER_MUNGE   = 2,
+    PROTO_OWNER_TOKEN   = 3
+};
+#define PROTO_OWNER_AUTH_MAX 3
+
+/* HELLO_OK.flags, version 4. */
+#define PROTO_HELLO_ADMIN       0x1u    /* the user may act on every job */
+
+/* proto_job_info.flags, version 4. */
+#define PROTO_JOB_HIDDEN        0x1u    /* another user's job: label and
+                                         * scene name withheld (empty) */
+
+/* Host state in STATUS_REPLY, LIST_REPLY and ADMIN_REPLY, version 4. */
+#define PROTO_HOST_PAUSED       0x1u    /* no new tile starts */
+#define PROTO_HOST_DRAINING     0x2u    /* no queued job starts */
+
+/* LIST.flags, version 4. */
+#define PROTO_LIST_MINE         0x1u    /* only the requester's jobs */
+
+/* ADMIN.op, version 4. */
+enum proto_admin_op {
+    PROTO_ADMIN_INFO    = 1,
+    PROTO_ADMIN_PAUSE   = 2,
+    PROTO_ADMIN_RESUME  = 3,
+    PROTO_ADMIN_DRAIN   = 4,
+    PROTO_ADMIN_UNDRAIN = 5
+};
+#define PROTO_ADMIN_OP_MAX 5
 
 /* The image has four channels, R, G, B and A. */
 #define PROTO_CHANNELS          4
@@ -224,6 +265,12 @@ typedef struct proto_hello {
 typedef struct proto_hello_ok {
     uint16_t version;                   /* the version chosen */
     proto_str software;                 /* e.g. "tesserad 0.1.0 (...)" */
+    /* version 4 (present when version >= 4): who the server took the
+     * client to be */
+    proto_str user;                     /* user name, or "anonymous" */
+    int64_t uid;                        /* -1: none known */
+    uint8_t auth;                       /* enum proto_owner_auth */
+    uint8_t flags;                      /* PROTO_HELLO_* */
 } proto_hello_ok;
 
 typedef struct proto_ping {             /* PING and PONG */
@@ -273,6 +320,12 @@ typedef struct proto_job_ref {          /* STATUS and CANCEL */
 
 typedef struct proto_list {
     uint32_t state_mask;                /* bit (1 << state); 0 for all */
+    /* version 4 */
+    uint32_t flags;                     /* PROTO_LIST_* */
+    uint32_t limit;                     /* at most this many, newest first
+                                         * when set; 0: the first
+                                         * PROTO_MAX_LIST_JOBS, oldest first */
+    proto_str user;                     /* only this owner's; empty: all */
 } proto_list;
 
 typedef struct proto_set_priority {
@@ -344,7 +397,17 @@ typedef struct proto_job_info {
     int64_t eta_ms;
     uint8_t state;
     proto_str label, scene_name, message;
+    /* version 4 */
+    proto_str owner;                    /* user name */
+    int64_t owner_uid;                  /* -1: none known */
+    uint8_t owner_auth;                 /* enum proto_owner_auth */
+    uint8_t flags;                      /* PROTO_JOB_* */
 } proto_job_info;
+
+typedef struct proto_status_reply {
+    proto_job_info job;
+    uint32_t host_flags;                /* version 4: PROTO_HOST_* */
+} proto_status_reply;
 
 /* Encoding reads jobs[0 .. count), or, when jobs is NULL, the records of a
  * decoded reply. Decoding leaves jobs NULL and keeps the validated records
@@ -352,6 +415,8 @@ typedef struct proto_job_info {
 typedef struct proto_list_reply {
     uint32_t total;                     /* matching jobs, >= count */
     uint32_t count;
+    uint32_t host_flags;                /* version 4: PROTO_HOST_* */
+    uint16_t version;                   /* decoded: the records' layout */
     const proto_job_info *jobs;
     proto_bytes records;
 } proto_list_reply;
@@ -361,10 +426,29 @@ typedef struct proto_ok {               /* reply to CANCEL, SET_PRIORITY */
     uint8_t state;                      /* the job's state afterwards */
 } proto_ok;
 
+typedef struct proto_admin {            /* version 4 */
+    uint8_t op;                         /* enum proto_admin_op */
+} proto_admin;
+
+/* The host as an admin sees it, after the ADMIN op took effect. */
+typedef struct proto_admin_reply {      /* version 4 */
+    uint32_t host_flags;                /* PROTO_HOST_* */
+    uint32_t workers, busy;             /* render threads, and rendering */
+    uint32_t queued, running, blocked;  /* jobs */
+    uint32_t done, failed, cancelled;   /* ended, not yet expired */
+    uint32_t connections, users;        /* open, and distinct users */
+    uint64_t uptime_ms;
+    uint64_t tiles_rendered, rays;      /* by this process */
+    proto_str software;
+} proto_admin_reply;
+
 /* A frame: its type, its tag, and the member of u that the type names.
- * SUBMIT_END has no payload and uses no member. */
+ * SUBMIT_END has no payload and uses no member. version is the protocol
+ * version whose layout the payload has: proto_encode writes that layout
+ * (0: PROTO_VERSION), proto_decode sets it to the version it read. */
 typedef struct proto_msg {
     uint16_t type;
+    uint16_t version;
     uint32_t tag;
     union {
         proto_hello hello;
@@ -383,22 +467,26 @@ typedef struct proto_msg {
         proto_tile tile;
         proto_progress progress;
         proto_end end;
-        proto_job_info status;          /* STATUS_REPLY */
+        proto_status_reply status;      /* STATUS_REPLY */
         proto_list_reply list_reply;
         proto_ok ok;
+        proto_admin admin;
+        proto_admin_reply admin_reply;
     } u;
 } proto_msg;
 
 /*
  * Decodes the payload of a frame whose header h came from
- * proto_header_parse(); payload holds h->len bytes (may be NULL when 0).
+ * proto_header_parse(); payload holds h->len bytes (may be NULL when 0),
+ * laid out as protocol version `version` has it (the one HELLO_OK chose;
+ * 0: PROTO_VERSION). A type that version does not know is UNKNOWN_TYPE.
  * Every field is bounds-checked and range-checked as PROTOCOL.md states;
  * bytes after the last field are an error except for HELLO, HELLO_OK and
  * ERROR, which later versions may extend. On success fills *m (views into
  * payload) and returns 0; on failure returns -1 with err set.
  */
-int proto_decode(const proto_header *h, const uint8_t *payload, proto_msg *m,
-                 proto_err *err);
+int proto_decode(const proto_header *h, const uint8_t *payload,
+                 uint16_t version, proto_msg *m, proto_err *err);
 
 /*
  * Decodes one frame from the front of buf (avail bytes, possibly more than
@@ -407,8 +495,8 @@ int proto_decode(const proto_header *h, const uint8_t *payload, proto_msg *m,
  * needed, or PROTO_HEADER_SIZE while the header is incomplete); -1 with err
  * set when the bytes can never form a valid frame.
  */
-int proto_frame_decode(const uint8_t *buf, size_t avail, proto_msg *m,
-                       size_t *used, proto_err *err);
+int proto_frame_decode(const uint8_t *buf, size_t avail, uint16_t version,
+                       proto_msg *m, size_t *used, proto_err *err);
 
 /* Walks a decoded LIST_REPLY: start with *cursor = 0; each call returning 1
  * fills *out (views into the payload); 0 at the end. */

@@ -547,20 +547,21 @@ def nonzero_flags(ctx):
 # -- handshake
 
 @case
-def version_above_3(ctx):
-    for lo, hi in ((4, 5), (4, 4), (7, 65535)):
+def version_above_4(ctx):
+    for lo, hi in ((5, 6), (5, 5), (7, 65535)):
         c = conn()
         c.send(HELLO, 1, hello_payload(lo, hi))
         e = expect_error(c, 'VERSION', 1, 'HELLO versions %d..%d' % (lo, hi),
                          tag=1)
-        need(re.search(r'\b1 to 3\b', e.message) and
+        need(re.search(r'\b1 to 4\b', e.message) and
              re.search(r'\b%d\b.*\b%d\b' % (lo, hi), e.message),
              'VERSION message does not name both ranges: %r' % e.message)
 
 
 @case
 def version_highest_in_common(ctx):
-    for lo, hi, want in ((1, 9, 3), (1, 1, 1), (2, 2, 2), (1, 2, 2), (3, 3, 3)):
+    for lo, hi, want in ((1, 9, 4), (1, 1, 1), (2, 2, 2), (1, 2, 2), (3, 3, 3),
+                         (4, 4, 4)):
         c = conn()
         v = c.hello(vmin=lo, vmax=hi)[0]
         need(v == want, 'HELLO %d..%d: version %d, expected %d'

@@ -38,6 +38,7 @@ static const uint16_t all_types[] = {
     PROTO_ERROR, PROTO_HELLO_OK, PROTO_PONG, PROTO_READY, PROTO_ACCEPTED,
     PROTO_IMAGE_INFO, PROTO_TILE, PROTO_PROGRESS, PROTO_END,
     PROTO_STATUS_REPLY, PROTO_LIST_REPLY, PROTO_OK,
+    PROTO_ADMIN, PROTO_ADMIN_REPLY,
 };
 #define NTYPES (sizeof all_types / sizeof all_types[0])
 
@@ -68,6 +69,9 @@ static proto_job_info sample_job(uint64_t id)
     j.label = proto_str_from("fig 1 \xc3\xa9t\xc3\xa9");    /* UTF-8 */
     j.scene_name = proto_str_from("fig1.json");
     j.message = proto_str_from("");
+    j.owner = proto_str_from("alice");
+    j.owner_uid = 1001;
+    j.owner_auth = PROTO_OWNER_MUNGE;
     return j;
 }
 
@@ -135,7 +139,24 @@ static void sample(uint16_t type, proto_msg *m)
         break;
     case PROTO_LIST:
         m->u.list.state_mask = (1u << PROTO_JOB_QUEUED) | (1u << PROTO_JOB_RUNNING);
+        m->u.list.flags = PROTO_LIST_MINE;
+        m->u.list.limit = 10;
+        m->u.list.user = proto_str_from("bob");
         break;
+    case PROTO_ADMIN:
+        m->u.admin.op = PROTO_ADMIN_DRAIN;
+        break;
+    case PROTO_ADMIN_REPLY: {
+        proto_admin_reply *a = &m->u.admin_reply;
+        a->host_flags = PROTO_HOST_DRAINING;
+        a->workers = 8;
+        a->busy = 3;
+        a->queued = 4;
+        a->running = 2;
+        a->uptime_ms = 123456;
+        a->software = proto_str_from("tesserad 0.1.0");
+        break;
+    }
     case PROTO_SET_PRIORITY:
         m->u.set_priority.job_id = 5;
         m->u.set_priority.priority = PROTO_MIN_PRIORITY;
@@ -148,8 +169,12 @@ static void sample(uint16_t type, proto_msg *m)
             "fig1.json:41:17: objects[3].radius: expected a number > 0, got -1");
         break;
     case PROTO_HELLO_OK:
-        m->u.hello_ok.version = 1;
+        m->u.hello_ok.version = 4;
         m->u.hello_ok.software = proto_str_from("tesserad 0.1.0");
+        m->u.hello_ok.user = proto_str_from("alice");
+        m->u.hello_ok.uid = 1001;
+        m->u.hello_ok.auth = PROTO_OWNER_UNIX;
+        m->u.hello_ok.flags = PROTO_HELLO_ADMIN;
         break;
     case PROTO_READY:
         m->u.ready.upload_bytes = 1012348;
@@ -204,7 +229,7 @@ static void sample(uint16_t type, proto_msg *m)
         m->u.end.message = proto_str_from("out of memory\n\tin BVH build");
         break;
     case PROTO_STATUS_REPLY:
-        m->u.status = sample_job(9);
+        m->u.status.job = sample_job(9);
         break;
     case PROTO_LIST_REPLY:
         list_jobs[0] = sample_job(1);
@@ -247,8 +272,8 @@ static uint8_t *encode_exact(const proto_msg *m, size_t *len)
 /* Decodes a frame held in buf[0..len) from an exactly-sized copy. Returns
  * proto_frame_decode's result; *copy must be freed by the caller (the
  * decoded views point into it). */
-static int decode_copy(const uint8_t *buf, size_t len, proto_msg *m,
-                       proto_err *err, uint8_t **copy)
+static int decode_copy(const uint8_t *buf, size_t len, uint16_t version,
+                       proto_msg *m, proto_err *err, uint8_t **copy)
 {
     size_t used = 0;
 
@@ -257,7 +282,7 @@ static int decode_copy(const uint8_t *buf, size_t len, proto_msg *m,
         abort();
     if (len)
         memcpy(*copy, buf, len);
-    return proto_frame_decode(*copy, len, m, &used, err);
+    return proto_frame_decode(*copy, len, version, m, &used, err);
 }
 
 /* Decodes payload p[0..n) as a frame of the given type, with a header that
@@ -274,7 +299,7 @@ static int decode_payload(uint16_t type, const uint8_t *p, size_t n,
     proto_header_write(frame, &h);
     if (n)
         memcpy(frame + PROTO_HEADER_SIZE, p, n);
-    rc = decode_copy(frame, PROTO_HEADER_SIZE + n, m, err, copy);
+    rc = decode_copy(frame, PROTO_HEADER_SIZE + n, 0, m, err, copy);
     free(frame);
     return rc;
 }
@@ -305,7 +330,7 @@ TEST(roundtrip_every_type)
         CHECK(frame != NULL);
         if (!frame)
             continue;
-        CHECK(decode_copy(frame, len, &d, &err, &copy) == 1);
+        CHECK(decode_copy(frame, len, 0, &d, &err, &copy) == 1);
         CHECK(d.type == m.type && d.tag == m.tag);
         /* Re-encoding the decoded message gives the same bytes. */
         again = encode_exact(&d, &len2);
@@ -327,7 +352,7 @@ TEST(roundtrip_fields)
 
     sample(PROTO_SUBMIT, &m);
     frame = encode_exact(&m, &len);
-    CHECK(frame && decode_copy(frame, len, &d, &err, &copy) == 1);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
     CHECK(d.u.submit.priority == 42 && d.u.submit.depth == -1);
     CHECK(d.u.submit.client_token == 0x1122334455667788ull);
     CHECK(d.u.submit.tile_w == 64 && d.u.submit.tile_h == 32);
@@ -346,7 +371,7 @@ TEST(roundtrip_fields)
     sample(PROTO_PROGRESS, &m);
     m.u.progress.eta_ms = -1;
     frame = encode_exact(&m, &len);
-    CHECK(frame && decode_copy(frame, len, &d, &err, &copy) == 1);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
     CHECK(d.u.progress.eta_ms == -1 && d.u.progress.rays == 1ull << 40);
     CHECK(d.u.progress.tiles_done == 5 && d.u.progress.tiles_total == 16);
     free(copy);
@@ -354,7 +379,7 @@ TEST(roundtrip_fields)
 
     sample(PROTO_TILE, &m);
     frame = encode_exact(&m, &len);
-    CHECK(frame && decode_copy(frame, len, &d, &err, &copy) == 1);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
     CHECK(d.u.tile.tx == 3 && d.u.tile.ty == 2);
     CHECK(d.u.tile.chunk.len == sizeof chunk &&
           memcmp(d.u.tile.chunk.ptr, chunk, sizeof chunk) == 0);
@@ -363,14 +388,14 @@ TEST(roundtrip_fields)
 
     sample(PROTO_SET_PRIORITY, &m);
     frame = encode_exact(&m, &len);
-    CHECK(frame && decode_copy(frame, len, &d, &err, &copy) == 1);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
     CHECK(d.u.set_priority.priority == PROTO_MIN_PRIORITY);
     free(copy);
     free(frame);
 
     sample(PROTO_ERROR, &m);
     frame = encode_exact(&m, &len);
-    CHECK(frame && decode_copy(frame, len, &d, &err, &copy) == 1);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
     CHECK(d.u.error.code == PROTO_E_BAD_SCENE && d.u.error.fatal == 0);
     CHECK(d.u.error.message.len > 10 &&
           memcmp(d.u.error.message.ptr, "fig1.json:41:17", 15) == 0);
@@ -389,7 +414,7 @@ TEST(list_reply_walk)
 
     sample(PROTO_LIST_REPLY, &m);
     frame = encode_exact(&m, &len);
-    CHECK(frame && decode_copy(frame, len, &d, &err, &copy) == 1);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
     CHECK(d.u.list_reply.total == 5 && d.u.list_reply.count == 3);
     CHECK(d.u.list_reply.jobs == NULL);
     while (proto_list_job(&d.u.list_reply, &cursor, &j) == 1) {
@@ -412,7 +437,7 @@ TEST(list_reply_walk)
     m.u.list_reply.count = 0;
     m.u.list_reply.jobs = NULL;
     frame = encode_exact(&m, &len);
-    CHECK(frame && decode_copy(frame, len, &d, &err, &copy) == 1);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
     cursor = 0;
     CHECK(proto_list_job(&d.u.list_reply, &cursor, &j) == 0);
     free(copy);
@@ -513,7 +538,7 @@ static int spec_frame(const proto_msg *m, const uint8_t *want, size_t n,
     }
     free(got);
     memset(d, 0xa5, sizeof *d);
-    if (decode_copy(want, n, d, &err, copy) != 1) {
+    if (decode_copy(want, n, m->version, d, &err, copy) != 1) {
         fprintf(stderr, "  %s: the spec's frame does not decode: %s\n",
                 proto_type_name(m->type), err.msg);
         return 0;
@@ -873,6 +898,7 @@ TEST(spec_list)
 
     memset(&m, 0, sizeof m);
     m.type = PROTO_LIST;
+    m.version = 3;
     m.tag = 6;
     m.u.list.state_mask = 1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING |
                           1u << PROTO_JOB_CANCELLED;
@@ -1085,7 +1111,11 @@ static int job_eq(const proto_job_info *a, const proto_job_info *b)
            a->scene_name.len == b->scene_name.len &&
            !memcmp(a->scene_name.ptr, b->scene_name.ptr, a->scene_name.len) &&
            a->message.len == b->message.len &&
-           !memcmp(a->message.ptr, b->message.ptr, a->message.len);
+           !memcmp(a->message.ptr, b->message.ptr, a->message.len) &&
+           a->owner.len == b->owner.len &&
+           !memcmp(a->owner.ptr, b->owner.ptr, a->owner.len) &&
+           a->owner_uid == b->owner_uid && a->owner_auth == b->owner_auth &&
+           a->flags == b->flags;
 }
 
 /* 7.19, 7.20: a running job with a UTF-8 label and an unknown eta. */
@@ -1115,11 +1145,12 @@ TEST(spec_status_reply)
         0x00, 0x00,                                     /* message "" */
     };
     proto_msg m, d;
-    proto_job_info *j = &m.u.status;
+    proto_job_info *j = &m.u.status.job;
     uint8_t *copy = NULL;
 
     memset(&m, 0, sizeof m);
     m.type = PROTO_STATUS_REPLY;
+    m.version = 3;
     m.tag = 3;
     j->job_id = 17;
     j->priority = -7;
@@ -1140,7 +1171,7 @@ TEST(spec_status_reply)
     j->scene_name = proto_str_from("fig1.json");
     j->message = proto_str_from("");
     CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
-    CHECK(job_eq(&d.u.status, j));
+    CHECK(job_eq(&d.u.status.job, j));
     free(copy);
 }
 
@@ -1230,6 +1261,7 @@ TEST(spec_list_reply)
     jobs[1].message = proto_str_from("cancelled by uid 1000");
     memset(&m, 0, sizeof m);
     m.type = PROTO_LIST_REPLY;
+    m.version = 3;
     m.tag = 6;
     m.u.list_reply.total = 3;
     m.u.list_reply.count = 2;
@@ -1285,9 +1317,10 @@ TEST(spec_type_table)
         { 0x05, "SUBMIT_END", 1, 0 },
         { 0x06, "ATTACH", 1, 524304 },
         { 0x07, "STATUS", 1, 8 },
-        { 0x08, "LIST", 1, 4 },
+        { 0x08, "LIST", 1, 78 },
         { 0x09, "CANCEL", 1, 8 },
         { 0x0a, "SET_PRIORITY", 1, 12 },
+        { 0x0b, "ADMIN", 1, 1 },
         { 0x40, "ERROR", 0, 4096 },
         { 0x41, "HELLO_OK", 0, 4096 },
         { 0x42, "PONG", 0, 8 },
@@ -1297,14 +1330,15 @@ TEST(spec_type_table)
         { 0x46, "TILE", 0, 16777236 },
         { 0x47, "PROGRESS", 0, 45 },
         { 0x48, "END", 0, 1051 },
-        { 0x49, "STATUS_REPLY", 0, 1626 },
-        { 0x4a, "LIST_REPLY", 0, 6660104 },
+        { 0x49, "STATUS_REPLY", 0, 1706 },
+        { 0x4a, "LIST_REPLY", 0, 6971404 },
         { 0x4b, "OK", 0, 9 },
+        { 0x4c, "ADMIN_REPLY", 0, 198 },
     };
     size_t i, n = sizeof t / sizeof t[0];
     unsigned type, defined = 0;
 
-    CHECK(n == 22 && NTYPES == 22);
+    CHECK(n == 24 && NTYPES == 24);
     for (i = 0; i < n; i++) {
         const char *name = proto_type_name(t[i].type);
 
@@ -1317,7 +1351,7 @@ TEST(spec_type_table)
     }
     for (type = 0; type <= 0xffff; type++)
         defined += proto_type_name((uint16_t)type) != NULL;
-    CHECK(defined == 22);
+    CHECK(defined == 24);
 }
 
 TEST(frame_stream)
@@ -1335,7 +1369,7 @@ TEST(frame_stream)
     CHECK(proto_encode(&buf, &a, &err) == 0);
     CHECK(proto_encode(&buf, &b, &err) == 0);
     for (avail = 0; off + avail <= proto_buf_size(&buf); avail++) {
-        int rc = proto_frame_decode(proto_buf_pending(&buf) + off, avail, &d,
+        int rc = proto_frame_decode(proto_buf_pending(&buf) + off, avail, 0, &d,
                                     &used, &err);
 
         CHECK(rc >= 0);
@@ -1502,7 +1536,7 @@ TEST(truncation_everywhere)
             uint8_t *part = malloc(cut ? cut : 1);
 
             memcpy(part, frame, cut);
-            CHECK(proto_frame_decode(part, cut, &d, &used, &err) == 0);
+            CHECK(proto_frame_decode(part, cut, 0, &d, &used, &err) == 0);
             free(part);
         }
         /* A header that admits a shorter payload: every such cut fails. */
@@ -1652,21 +1686,23 @@ TEST(count_overruns)
     CHECK(err.code == PROTO_E_TOO_LARGE);
     free(copy);
 
-    /* LIST_REPLY announcing 4000 jobs in 8 bytes. */
+    /* LIST_REPLY (version 4: total, count, host flags) announcing 4000
+     * jobs in 12 bytes. */
     put32(p, 4000);
     put32(p + 4, 4000);
-    CHECK(decode_payload(PROTO_LIST_REPLY, p, 8, &d, &err, &copy) == -1);
+    put32(p + 8, 0);
+    CHECK(decode_payload(PROTO_LIST_REPLY, p, 12, &d, &err, &copy) == -1);
     CHECK(err.code == PROTO_E_BAD_FRAME);
     free(copy);
     /* ... more than the total. */
     put32(p, 1);
     put32(p + 4, 2);
-    CHECK(decode_payload(PROTO_LIST_REPLY, p, 8, &d, &err, &copy) == -1);
+    CHECK(decode_payload(PROTO_LIST_REPLY, p, 12, &d, &err, &copy) == -1);
     free(copy);
     /* ... more than a frame may list. */
     put32(p, UINT32_MAX);
     put32(p + 4, PROTO_MAX_LIST_JOBS + 1);
-    CHECK(decode_payload(PROTO_LIST_REPLY, p, 8, &d, &err, &copy) == -1);
+    CHECK(decode_payload(PROTO_LIST_REPLY, p, 12, &d, &err, &copy) == -1);
     CHECK(err.code == PROTO_E_TOO_LARGE);
     free(copy);
 }
@@ -1704,7 +1740,10 @@ TEST(value_checks)
     sample(PROTO_SUBMIT, &m); m.u.submit.width = RT_MAX_RESOLUTION + 1;
     expect_refused(&m, PROTO_E_BAD_REQUEST, "width");
     sample(PROTO_SUBMIT, &m); m.u.submit.priority = PROTO_MAX_PRIORITY + 1;
-    expect_refused(&m, PROTO_E_BAD_REQUEST, "priority");
+    m.version = 3;      /* admin priorities are version 4's */
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "priority 101 in version 3");
+    sample(PROTO_SUBMIT, &m); m.u.submit.priority = PROTO_MAX_ADMIN_PRIORITY + 1;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "priority 1001");
     sample(PROTO_SUBMIT, &m); m.u.submit.flags = 0x80;
     expect_refused(&m, PROTO_E_BAD_REQUEST, "flags");
     sample(PROTO_SUBMIT, &m); m.u.submit.scene_size = 0;
@@ -1865,7 +1904,7 @@ static void garbage_one(const uint8_t *buf, size_t len, int *ok, int *bad)
     int rc;
 
     memset(&err, 0, sizeof err);
-    rc = decode_copy(buf, len, &m, &err, &copy);
+    rc = decode_copy(buf, len, 0, &m, &err, &copy);
     if (rc == -1) {
         (*bad)++;
         if (err.code == PROTO_E_NONE || err.msg[0] == '\0')

@@ -30,6 +30,7 @@ static const uint16_t fuzz_types[] = {
     PROTO_ERROR, PROTO_HELLO_OK, PROTO_PONG, PROTO_READY, PROTO_ACCEPTED,
     PROTO_IMAGE_INFO, PROTO_TILE, PROTO_PROGRESS, PROTO_END,
     PROTO_STATUS_REPLY, PROTO_LIST_REPLY, PROTO_OK,
+    PROTO_ADMIN, PROTO_ADMIN_REPLY,
 };
 
 /* What the daemon and the client would do next with a decoded message:
@@ -91,7 +92,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 
     /* As a stream: decode frames until one is incomplete or bad. */
     while (off < size) {
-        int rc = proto_frame_decode(data + off, size - off, &m, &used, &err);
+        int rc = proto_frame_decode(data + off, size - off, PROTO_VERSION, &m,
+                                    &used, &err);
 
         if (rc != 1) {
             if (rc < 0 && (err.code == PROTO_E_NONE || !err.msg[0]))
@@ -110,7 +112,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         h.flags = 0;
         h.len = (uint32_t)(size - 1 > UINT32_MAX ? UINT32_MAX : size - 1);
         h.tag = 0;
-        if (proto_decode(&h, size > 1 ? data + 1 : NULL, &m, &err) == 0)
+        /* the layouts of every version: the top bits pick one */
+        uint16_t version = (uint16_t)(PROTO_VERSION_MIN +
+                                      (data[0] >> 6) % PROTO_VERSION);
+        if (proto_decode(&h, size > 1 ? data + 1 : NULL, version, &m, &err) == 0)
             exercise(&m, data + 1, size - 1);
         else if (err.code == PROTO_E_NONE || !err.msg[0])
             abort();
