@@ -47,7 +47,8 @@ EXRIO_SRC  := exrio/exrio.c exrio/exrrle.c exrio/preview.c exrio/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/request.c \
               daemon/conn.c daemon/stream.c daemon/upload.c \
-              daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c
+              daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c \
+              daemon/access.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \
@@ -103,7 +104,7 @@ $(B)/tests/test_proto: $(B)/tests/unit/test_proto.o $(PROTO_OBJ)
 $(B)/tests/test_spool: $(B)/tests/unit/test_spool.o $(B)/daemon/spool.o \
                       $(B)/daemon/log.o $(PROTO_OBJ) $(B)/libexrio.a
 	@mkdir -p $(dir $@)
-	$(CC) $(LDFLAGS) -o $@ $^ -ljansson $(LIBS_EXR)
+	$(CC) $(LDFLAGS) -o $@ $^ -ljansson $(LIBS_EXR) $(LIBS_SYSTEMD)
 
 $(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
 	@mkdir -p $(dir $@)
@@ -154,8 +155,8 @@ FUZZ_SRC_config := daemon/config.c daemon/log.c $(RENDER_SRC)
 FUZZ_SRC_modbus := daemon/modbus.c daemon/log.c
 FUZZ_LIBS_scene  := -ljansson -lm
 FUZZ_LIBS_mesh   := -ljansson -lm
-FUZZ_LIBS_config := $(LIBS_RENDER)
-FUZZ_LIBS_modbus := -lmodbus
+FUZZ_LIBS_config := $(LIBS_RENDER) $(LIBS_SYSTEMD)
+FUZZ_LIBS_modbus := -lmodbus $(LIBS_SYSTEMD)
 
 FUZZ_PKGS    := clang libclang-rt-dev
 FUZZ_CC      := clang

@@ -22,11 +22,15 @@ typedef struct client_opts {
     uint8_t pixel_type;             /* PROTO_PIXEL_* */
     uint8_t compression;            /* PROTO_COMPRESS_* */
     int detach;
-    uint32_t state_mask;            /* list --state */
+    uint32_t state_mask;            /* list, cancel --state */
+    int have_state;                 /* --state was given */
+    const char *user;               /* list, cancel --user */
+    int mine;                       /* list, cancel --mine */
+    uint32_t limit;                 /* list --limit, 0: none */
     int64_t wait_busy_ms;           /* --wait-busy, --no-wait-busy */
     int64_t reconnect_ms;           /* --reconnect */
     int server_timeout_ms;          /* --server-timeout */
-    const char *args[2];            /* positional arguments */
+    const char *const *args;        /* positional arguments */
     int nargs;
 } client_opts;
 
@@ -46,6 +50,7 @@ int cmd_jobs_status(const client_opts *o, const net_addr *a);
 int cmd_jobs_list(const client_opts *o, const net_addr *a);
 int cmd_jobs_cancel(const client_opts *o, const net_addr *a);
 int cmd_jobs_priority(const client_opts *o, const net_addr *a);
+int cmd_jobs_admin(const client_opts *o, const net_addr *a);
 int cmd_wait(const client_opts *o, const net_addr *a);
 int cmd_fetch(const client_opts *o, const net_addr *a);
 

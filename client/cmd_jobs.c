@@ -1,6 +1,6 @@
 /*
- * cmd_jobs.c -- the one-request commands: `tessera status JOB`, `list`,
- * `cancel JOB` and `priority JOB N`.
+ * cmd_jobs.c -- the request-and-answer commands: `tessera status JOB`,
+ * `list`, `cancel JOB...`, `priority JOB N` and `admin OP`.
  *
  * Each opens a connection, sends one request, prints the answer (a block
  * or a table for people, JSON lines with --json) and closes. They do not
@@ -19,6 +19,7 @@
 #include "client/ui.h"
 
 #define LABEL_COLS  24      /* the label column of `tessera list` */
+#define USER_COLS   10      /* its user column */
 
 static void fmt_time(char *b, size_t n, int64_t ms, int seconds)
 {
@@ -52,10 +53,48 @@ static int percent(const proto_job_info *j)
     return j->tiles_total ? (int)((uint64_t)j->tiles_done * 100 / j->tiles_total) : 0;
 }
 
-static void json_job(const proto_job_info *j)
+static const char *auth_name(uint8_t auth)
+{
+    static const char *names[] = {"none", "unix", "munge", "token"};
+    return auth <= PROTO_OWNER_AUTH_MAX ? names[auth] : "none";
+}
+
+/* The host's state in words, or NULL when it runs normally. */
+static const char *host_state(uint32_t flags)
+{
+    if ((flags & PROTO_HOST_PAUSED) && (flags & PROTO_HOST_DRAINING))
+        return "paused and draining";
+    if (flags & PROTO_HOST_PAUSED)
+        return "paused";
+    if (flags & PROTO_HOST_DRAINING)
+        return "draining";
+    return NULL;
+}
+
+/* Tells people that the host holds work back (PROTOCOL.md 7.20). */
+static void note_host(uint32_t flags)
+{
+    if (flags & PROTO_HOST_PAUSED)
+        ui_note("the host is paused: no new tile starts until an admin resumes it");
+    if (flags & PROTO_HOST_DRAINING)
+        ui_note("the host is draining: queued jobs wait until an admin undrains it");
+}
+
+/* A job as JSON; the owner fields when the server said (version 4), the
+ * host fields when host (status, list) is not NULL. */
+static void json_job(const proto_job_info *j, const uint32_t *host)
 {
     ui_json_begin(NULL);
     ui_json_u64("job", j->job_id);
+    if (j->owner.len) {
+        ui_json_str("owner", j->owner.ptr, j->owner.len);
+        if (j->owner_uid >= 0)
+            ui_json_i64("owner_uid", j->owner_uid);
+        else
+            ui_json_null("owner_uid");
+        ui_json_cstr("auth", auth_name(j->owner_auth));
+        ui_json_bool("hidden", (j->flags & PROTO_JOB_HIDDEN) != 0);
+    }
     ui_json_cstr("state", proto_state_name(j->state));
     ui_json_i64("priority", j->priority);
     ui_json_u64("tiles_done", j->tiles_done);
@@ -73,6 +112,10 @@ static void json_job(const proto_job_info *j)
     ui_json_str("label", j->label.ptr, j->label.len);
     ui_json_str("scene", j->scene_name.ptr, j->scene_name.len);
     ui_json_str("message", j->message.ptr, j->message.len);
+    if (host) {
+        ui_json_bool("host_paused", (*host & PROTO_HOST_PAUSED) != 0);
+        ui_json_bool("host_draining", (*host & PROTO_HOST_DRAINING) != 0);
+    }
     ui_json_end();
 }
 
@@ -81,6 +124,14 @@ static void print_status(const proto_job_info *j)
     char t[64];
 
     printf("job %" PRIu64 ": %s\n", j->job_id, proto_state_name(j->state));
+    if (j->owner.len && j->owner_uid >= 0)
+        printf("  owner:      %.*s (uid %lld, %s)\n", (int)j->owner.len,
+               j->owner.ptr, (long long)j->owner_uid, auth_name(j->owner_auth));
+    else if (j->owner.len)
+        printf("  owner:      %.*s (%s)\n", (int)j->owner.len, j->owner.ptr,
+               auth_name(j->owner_auth));
+    if (j->flags & PROTO_JOB_HIDDEN)
+        printf("  label:      (another user's: not shown)\n");
     if (j->label.len)
         printf("  label:      %.*s\n", (int)j->label.len, j->label.ptr);
     printf("  scene:      %.*s\n", (int)j->scene_name.len, j->scene_name.ptr);
@@ -142,10 +193,14 @@ static void print_row(const proto_job_info *j)
     snprintf(size, sizeof size, "%ux%u", (unsigned)j->width, (unsigned)j->height);
     snprintf(pct, sizeof pct, "%d%%", percent(j));
     fmt_time(t, sizeof t, j->submitted_ms, 0);
-    printf("%6" PRIu64 "  %-9s  %4d  %8s  %-11s  %4u  ", j->job_id,
-           proto_state_name(j->state), (int)j->priority, pct, size,
-           (unsigned)j->spp);
-    if (j->label.len)
+    printf("%6" PRIu64 "  ", j->job_id);
+    print_cell(j->owner.len ? j->owner.ptr : "-", j->owner.len ? j->owner.len : 1,
+               USER_COLS);
+    printf("  %-9s  %4d  %8s  %-11s  %4u  ", proto_state_name(j->state),
+           (int)j->priority, pct, size, (unsigned)j->spp);
+    if (j->flags & PROTO_JOB_HIDDEN)
+        print_cell("-", 1, LABEL_COLS);
+    else if (j->label.len)
         print_cell(j->label.ptr, j->label.len, LABEL_COLS);
     else
         print_cell(j->scene_name.ptr, j->scene_name.len, LABEL_COLS);
@@ -167,6 +222,15 @@ static int ask(const net_addr *a, net_conn **c, proto_msg *m, uint16_t want,
         *c = net_open(a, &e);
         if (!*c)
             return ui_fail(&e, job);
+        if (proto_type_since(m->type) > net_version(*c)) {
+            /* not sent: the server would call it an unknown type */
+            ui_error("%s needs protocol version %u; %s speaks version %u",
+                     proto_type_name(m->type), (unsigned)proto_type_since(m->type),
+                     net_where(*c), (unsigned)net_version(*c));
+            net_close(*c);
+            *c = NULL;
+            return EX_PROTOCOL;
+        }
         if (net_request(*c, m, want, r, CLIENT_REPLY_MS, &e) == 0)
             return 0;
         net_close(*c);
@@ -195,12 +259,27 @@ int cmd_jobs_status(const client_opts *o, const net_addr *a)
     m.u.job.job_id = job_arg(o);
     if ((rc = ask(a, &c, &m, PROTO_STATUS_REPLY, &r, m.u.job.job_id)) != 0)
         return rc;
-    if (ui_json_mode())
-        json_job(&r.u.status.job);
-    else
+    if (ui_json_mode()) {
+        json_job(&r.u.status.job, &r.u.status.host_flags);
+    } else {
         print_status(&r.u.status.job);
+        if (host_state(r.u.status.host_flags))
+            printf("  host:       %s\n", host_state(r.u.status.host_flags));
+    }
     net_close(c);
     return 0;
+}
+
+/* A v4 selection on a server older than version 4: an error, not a
+ * silently wider list. */
+static int need_v4(net_conn *c, const client_opts *o, const char *cmd)
+{
+    if (net_version(c) >= 4 || !(o->user || o->mine || o->limit))
+        return 0;
+    ui_error("%s: --user, --mine and --limit need protocol version 4; %s speaks "
+             "version %u", cmd, net_where(c), (unsigned)net_version(c));
+    net_close(c);
+    return EX_PROTOCOL;
 }
 
 int cmd_jobs_list(const client_opts *o, const net_addr *a)
@@ -214,23 +293,30 @@ int cmd_jobs_list(const client_opts *o, const net_addr *a)
     memset(&m, 0, sizeof m);
     m.type = PROTO_LIST;
     m.u.list.state_mask = o->state_mask;
+    m.u.list.flags = o->mine ? PROTO_LIST_MINE : 0;
+    m.u.list.limit = o->limit;
+    m.u.list.user = proto_str_from(o->user);
     if ((rc = ask(a, &c, &m, PROTO_LIST_REPLY, &r, 0)) != 0)
         return rc;
+    if ((rc = need_v4(c, o, "list")) != 0)
+        return rc;
     if (!ui_json_mode() && r.u.list_reply.count > 0) {
-        printf("%6s  %-9s  %4s  %8s  %-11s  %4s  %-*s  %s\n", "ID", "STATE",
-               "PRI", "PROGRESS", "SIZE", "SPP", LABEL_COLS, "LABEL", "SUBMITTED");
+        printf("%6s  %-*s  %-9s  %4s  %8s  %-11s  %4s  %-*s  %s\n", "ID",
+               USER_COLS, "USER", "STATE", "PRI", "PROGRESS", "SIZE", "SPP",
+               LABEL_COLS, "LABEL", "SUBMITTED");
     }
     while (proto_list_job(&r.u.list_reply, &cur, &j)) {
         if (ui_json_mode())
-            json_job(&j);
+            json_job(&j, &r.u.list_reply.host_flags);
         else
             print_row(&j);
     }
     if (r.u.list_reply.count < r.u.list_reply.total)
-        ui_note("showing the first %u of %u jobs",
+        ui_note("showing the %s %u of %u jobs", o->limit ? "newest" : "first",
                 (unsigned)r.u.list_reply.count, (unsigned)r.u.list_reply.total);
     else if (r.u.list_reply.total == 0)
         ui_note("no jobs");
+    note_host(r.u.list_reply.host_flags);
     fflush(stdout);
     net_close(c);
     return 0;
@@ -255,7 +341,8 @@ static void print_ok(const proto_ok *ok, const char *what, int32_t priority)
     }
 }
 
-int cmd_jobs_cancel(const client_opts *o, const net_addr *a)
+/* Cancels job id; its line printed, or its error. The exit status. */
+static int cancel_one(const net_addr *a, uint64_t id)
 {
     proto_msg m, r;
     net_conn *c;
@@ -263,10 +350,127 @@ int cmd_jobs_cancel(const client_opts *o, const net_addr *a)
 
     memset(&m, 0, sizeof m);
     m.type = PROTO_CANCEL;
-    m.u.job.job_id = job_arg(o);
-    if ((rc = ask(a, &c, &m, PROTO_OK, &r, m.u.job.job_id)) != 0)
+    m.u.job.job_id = id;
+    if ((rc = ask(a, &c, &m, PROTO_OK, &r, id)) != 0)
         return rc;
     print_ok(&r.u.ok, "cancel", 0);
+    net_close(c);
+    return 0;
+}
+
+/* The ids of the jobs --mine/--user and --state select (active ones when
+ * no --state), into *ids (malloc'd); their count, or -1 with the status in
+ * *rc. */
+static int select_jobs(const client_opts *o, const net_addr *a, uint64_t **ids,
+                       int *rc)
+{
+    proto_msg m, r;
+    proto_job_info j;
+    net_conn *c;
+    size_t cur = 0;
+    int n = 0;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_LIST;
+    m.u.list.state_mask = o->have_state ? o->state_mask :
+        1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING | 1u << PROTO_JOB_BLOCKED;
+    m.u.list.flags = o->mine ? PROTO_LIST_MINE : 0;
+    m.u.list.user = proto_str_from(o->user);
+    if ((*rc = ask(a, &c, &m, PROTO_LIST_REPLY, &r, 0)) != 0)
+        return -1;
+    if ((*rc = need_v4(c, o, "cancel")) != 0)
+        return -1;
+    *ids = calloc(r.u.list_reply.count + 1, sizeof **ids);
+    if (!*ids) {
+        net_close(c);
+        ui_error("out of memory");
+        *rc = EX_OSERR;
+        return -1;
+    }
+    while (proto_list_job(&r.u.list_reply, &cur, &j))
+        (*ids)[n++] = j.job_id;
+    if (r.u.list_reply.count < r.u.list_reply.total)
+        ui_note("%u jobs match; cancelling the first %u (run again for the rest)",
+                (unsigned)r.u.list_reply.total, (unsigned)r.u.list_reply.count);
+    net_close(c);
+    return n;
+}
+
+int cmd_jobs_cancel(const client_opts *o, const net_addr *a)
+{
+    uint64_t *ids = NULL;
+    int n = o->nargs, rc = 0;
+
+    if (n == 0) {
+        if ((n = select_jobs(o, a, &ids, &rc)) < 0)
+            return rc;
+        if (n == 0)
+            ui_note("no jobs to cancel");
+    }
+    for (int k = 0; k < n; k++) {
+        uint64_t id = ids ? ids[k] : 0;
+        if (!ids)
+            client_parse_job(o->args[k], &id);      /* main checked them */
+        int one = cancel_one(a, id);
+        if (one != 0 && rc == 0)
+            rc = one;
+    }
+    free(ids);
+    return rc;
+}
+
+int cmd_jobs_admin(const client_opts *o, const net_addr *a)
+{
+    static const char *ops[] = {"", "info", "pause", "resume", "drain", "undrain"};
+    proto_msg m, r;
+    net_conn *c;
+    int rc;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_ADMIN;
+    for (uint8_t k = 1; k <= PROTO_ADMIN_OP_MAX; k++)
+        if (!strcmp(o->args[0], ops[k]))
+            m.u.admin.op = k;
+    if ((rc = ask(a, &c, &m, PROTO_ADMIN_REPLY, &r, 0)) != 0)
+        return rc;
+    const proto_admin_reply *h = &r.u.admin_reply;
+    if (ui_json_mode()) {
+        ui_json_begin(NULL);
+        ui_json_bool("paused", (h->host_flags & PROTO_HOST_PAUSED) != 0);
+        ui_json_bool("draining", (h->host_flags & PROTO_HOST_DRAINING) != 0);
+        ui_json_u64("workers", h->workers);
+        ui_json_u64("busy", h->busy);
+        ui_json_u64("queued", h->queued);
+        ui_json_u64("running", h->running);
+        ui_json_u64("blocked", h->blocked);
+        ui_json_u64("done", h->done);
+        ui_json_u64("failed", h->failed);
+        ui_json_u64("cancelled", h->cancelled);
+        ui_json_u64("connections", h->connections);
+        ui_json_u64("users", h->users);
+        ui_json_u64("uptime_ms", h->uptime_ms);
+        ui_json_u64("tiles_rendered", h->tiles_rendered);
+        ui_json_u64("rays", h->rays);
+        ui_json_str("software", h->software.ptr, h->software.len);
+        ui_json_end();
+    } else if (!ui_quiet_mode()) {
+        char up[32];
+        fmt_duration(up, sizeof up, (int64_t)h->uptime_ms);
+        printf("host:        %s\n", host_state(h->host_flags) ?
+               host_state(h->host_flags) : "running normally");
+        printf("workers:     %u, %u rendering\n", (unsigned)h->workers,
+               (unsigned)h->busy);
+        printf("jobs:        %u queued, %u running, %u blocked; %u done, %u failed,"
+               " %u cancelled (kept)\n", (unsigned)h->queued, (unsigned)h->running,
+               (unsigned)h->blocked, (unsigned)h->done, (unsigned)h->failed,
+               (unsigned)h->cancelled);
+        printf("connections: %u, of %u users\n", (unsigned)h->connections,
+               (unsigned)h->users);
+        printf("rendered:    %" PRIu64 " tiles, %.3g rays since the start\n",
+               h->tiles_rendered, (double)h->rays);
+        printf("uptime:      %s\n", up);
+        printf("server:      %.*s\n", (int)h->software.len, h->software.ptr);
+    }
     net_close(c);
     return 0;
 }

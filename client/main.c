@@ -21,11 +21,15 @@
 #include "exrio/exrio.h"
 
 enum cmd { C_SUBMIT, C_STATUS, C_LIST, C_WAIT, C_CANCEL, C_PRIORITY, C_FETCH,
-           C_HELP, NCMDS };
+           C_ADMIN, C_HELP, NCMDS };
+
+/* command.nargs: any number of positional arguments (cancel's ids) */
+#define ANY_ARGS    (-2)
 
 typedef struct command {
     const char *name;
-    int nargs;                          /* positional arguments, exactly */
+    int nargs;                          /* positional arguments, exactly;
+                                         * ANY_ARGS; -1: at most one */
     int (*run)(const client_opts *, const net_addr *);
     const char *synopsis;               /* after "tessera NAME " */
     const char *summary;
@@ -45,29 +49,46 @@ static const command commands[NCMDS] = {
         "On Ctrl-C the job keeps rendering on the server: `tessera fetch JOB`\n"
         "gets it.\n"},
     [C_STATUS] = {"status", 1, cmd_jobs_status, "JOB", "show one job", ""},
-    [C_LIST] = {"list", 0, cmd_jobs_list, "[--state S]", "list the jobs",
-        "Columns: id, state, priority, progress, size, spp, label (or scene),\n"
-        "submitted. --state takes a comma-separated list of queued, running,\n"
-        "blocked (waiting for the server's disk or memory), done, failed,\n"
-        "cancelled, active (queued,running,blocked), finished\n"
-        "(done,failed,cancelled) or all.\n"},
+    [C_LIST] = {"list", 0, cmd_jobs_list, "[--state S] [--user U|--mine] [--limit N]",
+        "list the jobs",
+        "Columns: id, user, state, priority, progress, size, spp, label (or\n"
+        "scene), submitted. Another user's label and scene are not shown\n"
+        "(unless the server's job_visibility is open), and on a private\n"
+        "server their jobs not at all. --state takes a comma-separated list\n"
+        "of queued, running, blocked (waiting for the server's disk or\n"
+        "memory), done, failed, cancelled, active (queued,running,blocked),\n"
+        "finished (done,failed,cancelled) or all. --limit N shows the newest\n"
+        "N, newest first.\n"},
     [C_WAIT] = {"wait", 1, cmd_wait, "JOB",
         "wait for a job to end (exit status: how)", ""},
-    [C_CANCEL] = {"cancel", 1, cmd_jobs_cancel, "JOB", "cancel a job", ""},
+    [C_CANCEL] = {"cancel", ANY_ARGS, cmd_jobs_cancel,
+        "JOB... | --mine|--user U [--state S]", "cancel jobs",
+        "Cancels the jobs named, or those of --mine/--user in the --state\n"
+        "states (default active: queued, running and blocked). Only your own\n"
+        "jobs, unless you are an admin. Each job gets a line; the exit status\n"
+        "is the first failure's (0 when every job was cancelled).\n"},
     [C_PRIORITY] = {"priority", 2, cmd_jobs_priority, "JOB N",
-        "set a job's priority (-100..100)", ""},
+        "set a job's priority (-100..100; admins to 1000)", ""},
     [C_FETCH] = {"fetch", 1, cmd_fetch, "JOB -o OUT.exr",
         "write a job's image (waiting for missing tiles)",
         "Works while the job renders, after it finished and after the daemon\n"
         "restarted. The file is written as OUT.exr.tmp.PID and renamed when\n"
         "complete (a device or FIFO is written into; - is standard output).\n"},
+    [C_ADMIN] = {"admin", 1, cmd_jobs_admin, "pause|resume|drain|undrain|info",
+        "control the host (admins)",
+        "pause: no new tile starts (those rendering finish) until resume.\n"
+        "drain: no queued job starts, running ones finish, new jobs wait,\n"
+        "until undrain. info: the host's state, workers and jobs. Each\n"
+        "prints the host's state afterwards. For admins only: root, members\n"
+        "of the server's admin_group, holders of an admin token.\n"},
     [C_HELP] = {"help", -1, NULL, "[COMMAND]", "this help, or a command's", ""},
 };
 
 enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
               O_WIDTH, O_HEIGHT, O_DEPTH, O_PRIORITY, O_LABEL, O_TILE, O_FLOAT,
               O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW, O_WAIT_BUSY,
-              O_NO_WAIT_BUSY, O_SERVER_TIMEOUT, O_RECONNECT, O_VERBOSE };
+              O_NO_WAIT_BUSY, O_SERVER_TIMEOUT, O_RECONNECT, O_VERBOSE,
+              O_USER, O_MINE, O_LIMIT };
 
 #define MAX_WAIT_S  86400       /* bound of the time options: a day */
 
@@ -113,8 +134,9 @@ static const option_def options[] = {
      "image height (overrides the scene)"},
     {"depth", 0, "D", 0, RT_MAX_DEPTH, ONLY(C_SUBMIT), O_DEPTH,
      "maximum recursion depth (overrides the scene)"},
-    {"priority", 0, "N", PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, ONLY(C_SUBMIT),
-     O_PRIORITY, "-100..100, higher runs first (default 0)"},
+    {"priority", 0, "N", PROTO_MIN_PRIORITY, PROTO_MAX_ADMIN_PRIORITY, ONLY(C_SUBMIT),
+     O_PRIORITY, "-100..100, higher first among your jobs (default 0; admins"
+     " to 1000)"},
     {"label", 0, "TEXT", 0, 0, ONLY(C_SUBMIT), O_LABEL,
      "a label shown by `tessera list`"},
     {"tile", 0, "N", RT_MIN_TILE, RT_MAX_TILE, ONLY(C_SUBMIT), O_TILE,
@@ -126,8 +148,14 @@ static const option_def options[] = {
      "none, rle (default), zips, zip, piz, pxr24, b44, b44a"},
     {"detach", 0, NULL, 0, 0, ONLY(C_SUBMIT), O_DETACH,
      "print the job id once accepted and exit; no image"},
-    {"state", 0, "S", 0, 0, ONLY(C_LIST), O_STATE,
+    {"state", 0, "S", 0, 0, ONLY(C_LIST) | ONLY(C_CANCEL), O_STATE,
      "only jobs in these states (see `tessera list --help`)"},
+    {"user", 0, "NAME", 0, 0, ONLY(C_LIST) | ONLY(C_CANCEL), O_USER,
+     "only this user's jobs"},
+    {"mine", 0, NULL, 0, 0, ONLY(C_LIST) | ONLY(C_CANCEL), O_MINE,
+     "only your own jobs"},
+    {"limit", 0, "N", 1, PROTO_MAX_LIST_JOBS, ONLY(C_LIST), O_LIMIT,
+     "the newest N jobs, newest first"},
     {"reconnect", 0, "SECONDS", 0, MAX_WAIT_S,
      ONLY(C_SUBMIT) | ONLY(C_WAIT) | ONLY(C_FETCH), O_RECONNECT,
      "get a lost connection back within SECONDS (30)"},
@@ -183,9 +211,14 @@ static void usage(FILE *f)
 {
     fprintf(f, "usage: tessera [--server ADDR] [--json] [-q] COMMAND [ARGS] "
             "[OPTIONS]\n\nCommands:\n");
-    for (int i = 0; i < NCMDS; i++)
-        fprintf(f, "  %-9s %-27s %s\n", commands[i].name, commands[i].synopsis,
-                commands[i].summary);
+    for (int i = 0; i < NCMDS; i++) {
+        if (strlen(commands[i].synopsis) > 27)     /* the summary below */
+            fprintf(f, "  %-9s %s\n  %-9s %-27s %s\n", commands[i].name,
+                    commands[i].synopsis, "", "", commands[i].summary);
+        else
+            fprintf(f, "  %-9s %-27s %s\n", commands[i].name,
+                    commands[i].synopsis, commands[i].summary);
+    }
     fprintf(f, "\nGlobal options (before or after the command):\n");
     for (size_t i = 0; i < NOPTIONS; i++) {
         if (options[i].cmds != ALL_CMDS)
@@ -318,6 +351,13 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_SERVER_TIMEOUT: o->server_timeout_ms = (int)v * 1000; break;
     case O_RECONNECT: o->reconnect_ms = v * 1000; break;
     case O_VERBOSE: o->verbose = 1; break;
+    case O_MINE:    o->mine = 1; break;
+    case O_LIMIT:   o->limit = (uint32_t)v; break;
+    case O_USER:
+        if (!*arg || strlen(arg) > PROTO_MAX_USER || proto_label_problem(arg))
+            return usage_error("%s: expected a user name, got '%.40s'", flag, arg);
+        o->user = arg;
+        break;
     case O_LABEL: {
         const char *why = proto_label_problem(arg);
         if (why)
@@ -335,6 +375,7 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
         break;
     }
     case O_STATE:
+        o->have_state = 1;
         if (parse_states(arg, &o->state_mask) < 0)
             return usage_error("%s: unknown state in '%s' (queued, running, "
                                "blocked, done, failed, cancelled, active, "
@@ -350,13 +391,14 @@ typedef struct seen {
     const char *arg;
 } seen;
 
-/* Parses the command line into opts' storage and runs the command. */
-static int run(int argc, char **argv, seen *opts)
+/* Parses the command line into the storage of opts and pos (argc entries
+ * each) and runs the command. */
+static int run(int argc, char **argv, seen *opts, const char **pos)
 {
     client_opts o;
     net_addr addr;
     client_err e;
-    const char *server = NULL, *cmdname = NULL, *pos[3];
+    const char *server = NULL, *cmdname = NULL;
     int npos = 0, want_help = 0, want_version = 0, only_args = 0, rc;
     int cmd = -1;
     int nopts = 0;
@@ -378,10 +420,8 @@ static int run(int argc, char **argv, seen *opts)
         if (only_args || s[0] != '-' || !s[1] || looks_negative(s)) {
             if (!cmdname)
                 cmdname = s;
-            else if (npos < 3)
-                pos[npos++] = s;
             else
-                npos++;
+                pos[npos++] = s;
             continue;
         }
         if (!strcmp(s, "--")) {
@@ -464,23 +504,39 @@ static int run(int argc, char **argv, seen *opts)
         usage(stderr);
         return EX_USAGE;
     }
-    if (npos != commands[cmd].nargs)
+    if (commands[cmd].nargs != ANY_ARGS && npos != commands[cmd].nargs)
         return usage_error("usage: tessera %s %s", commands[cmd].name,
                            commands[cmd].synopsis);
-    for (int k = 0; k < npos; k++)
-        o.args[k] = pos[k];
+    o.args = pos;
     o.nargs = npos;
 
     /* what the commands take for granted */
     uint64_t job;
-    if (cmd != C_SUBMIT && cmd != C_LIST && client_parse_job(o.args[0], &job) < 0)
-        return usage_error("%s: expected a job id (a number > 0), got '%s'",
-                           commands[cmd].name, o.args[0]);
+    int ids = cmd == C_STATUS || cmd == C_WAIT || cmd == C_PRIORITY ||
+              cmd == C_FETCH ? 1 : cmd == C_CANCEL ? npos : 0;
+    for (int k = 0; k < ids; k++)
+        if (client_parse_job(o.args[k], &job) < 0)
+            return usage_error("%s: expected a job id (a number > 0), got '%s'",
+                               commands[cmd].name, o.args[k]);
+    if (cmd == C_CANCEL && (npos > 0) == (o.mine || o.user))
+        return usage_error("cancel: name the jobs, or select them with --mine "
+                           "or --user (not both)");
+    if (cmd == C_CANCEL && o.have_state && npos > 0)
+        return usage_error("cancel: --state selects with --mine or --user, "
+                           "not with job ids");
+    if ((cmd == C_LIST || cmd == C_CANCEL) && o.mine && o.user)
+        return usage_error("%s: --mine or --user, not both", commands[cmd].name);
+    if (cmd == C_ADMIN && strcmp(o.args[0], "pause") && strcmp(o.args[0], "resume") &&
+        strcmp(o.args[0], "drain") && strcmp(o.args[0], "undrain") &&
+        strcmp(o.args[0], "info"))
+        return usage_error("admin: expected pause, resume, drain, undrain or "
+                           "info, got '%s'", o.args[0]);
     if (cmd == C_PRIORITY) {
         long v;
-        if (parse_long(o.args[1], PROTO_MIN_PRIORITY, PROTO_MAX_PRIORITY, &v) < 0)
-            return usage_error("priority: expected an integer -100..100, got "
-                               "'%s'", o.args[1]);
+        if (parse_long(o.args[1], PROTO_MIN_PRIORITY, PROTO_MAX_ADMIN_PRIORITY,
+                       &v) < 0)
+            return usage_error("priority: expected an integer -100..100 (admins "
+                               "to 1000), got '%s'", o.args[1]);
         o.priority = (int32_t)v;
     }
     ui_init((o.quiet ? UI_QUIET : 0) | (o.json ? UI_JSON : 0) |
@@ -507,13 +563,17 @@ static int run(int argc, char **argv, seen *opts)
 int main(int argc, char **argv)
 {
     seen *opts = calloc((size_t)argc + 1, sizeof *opts);
+    const char **pos = calloc((size_t)argc + 1, sizeof *pos);
     int rc;
 
-    if (!opts) {
+    if (!opts || !pos) {
         fputs("tessera: out of memory\n", stderr);
+        free(opts);
+        free(pos);
         return EX_OSERR;
     }
-    rc = run(argc, argv, opts);
+    rc = run(argc, argv, opts, pos);
     free(opts);
+    free(pos);
     return rc;
 }

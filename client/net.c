@@ -442,6 +442,11 @@ uint32_t net_tag(net_conn *c)
     return c->next_tag;
 }
 
+uint16_t net_version(const net_conn *c)
+{
+    return c->version;
+}
+
 const char *net_where(const net_conn *c)
 {
     return c->where;

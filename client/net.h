@@ -82,6 +82,9 @@ uint32_t net_tag(net_conn *c);
 /* The address as the user gave it, for messages. */
 const char *net_where(const net_conn *c);
 
+/* The protocol version HELLO_OK chose. */
+uint16_t net_version(const net_conn *c);
+
 /*
  * Encodes m (checked by the codec) and writes it all. Returns 0, or -1
  * with e set: lost = 1 when the connection broke.

@@ -375,6 +375,12 @@ void ui_json_bool(const char *k, int v)
     fputs(v ? "true" : "false", stdout);
 }
 
+void ui_json_null(const char *k)
+{
+    key(k);
+    fputs("null", stdout);
+}
+
 void ui_json_str(const char *k, const char *s, size_t len)
 {
     key(k);

@@ -85,6 +85,7 @@ void ui_json_i64(const char *key, int64_t v);
 void ui_json_bool(const char *key, int v);
 void ui_json_str(const char *key, const char *s, size_t len);
 void ui_json_cstr(const char *key, const char *s);
+void ui_json_null(const char *key);
 /* Ends the object with a newline and flushes stdout. */
 void ui_json_end(void);
 

@@ -20,7 +20,8 @@
 #include "render/limits.h"
 #include "render/render.h"
 
-enum key_type { K_INT, K_I64, K_STR, K_LOGLEVEL, K_EMBREE };
+/* K_CHOICE: a string that must be one of arg's "a|b|c" words */
+enum key_type { K_INT, K_I64, K_STR, K_LOGLEVEL, K_EMBREE, K_CHOICE };
 
 typedef struct key {
     const char *name;
@@ -54,6 +55,11 @@ static const key keys[] = {
      "N", "render worker threads (0: one per core)"},
     {"retention", K_INT, OFF(retention), 0, 0, 365 * 86400, "86400",
      "SECONDS", "how long finished jobs stay fetchable"},
+    {"job_visibility", K_CHOICE, OFF(job_visibility), SZ(job_visibility), 0, 0,
+     "summary", "private|summary|open",
+     "what users see of others' jobs: nothing, owner/state/progress, or all"},
+    {"admin_group", K_STR, OFF(admin_group), SZ(admin_group), 0, 0, "",
+     "GROUP", "Unix group whose members are admins (\"\": root only)"},
     {"max_connections", K_INT, OFF(max_connections), 0, 1, 4096,
      DEF(PROTO_MAX_CONNECTIONS),
      "N", "open client connections at most"},
@@ -167,6 +173,19 @@ static int set_value(config *c, const key *k, const char *v, char *err,
         }
         memcpy(p, v, strlen(v) + 1);
         return 0;
+    case K_CHOICE: {
+        size_t n = strlen(v);
+        for (const char *w = k->arg; n > 0 && *w;) {
+            size_t wl = strcspn(w, "|");
+            if (wl == n && !strncmp(w, v, n) && n < k->size) {
+                memcpy(p, v, n + 1);
+                return 0;
+            }
+            w += wl + (w[wl] == '|');
+        }
+        snprintf(err, errlen, "%s: expected %s, got '%s'", k->name, k->arg, v);
+        return -1;
+    }
     case K_LOGLEVEL: {
         int lv = log_level_parse(v);
         if (lv < 0) {
@@ -307,7 +326,8 @@ void config_dump(const config *c, FILE *f)
         case K_INT: fprintf(f, "%s = %d\n", k->name, *(const int *)p); break;
         case K_I64: fprintf(f, "%s = %lld\n", k->name, (long long)*(const int64_t *)p); break;
         case K_STR:
-        case K_EMBREE: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
+        case K_EMBREE:
+        case K_CHOICE: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
         case K_LOGLEVEL: fprintf(f, "%s = %s\n", k->name, levels[*(const int *)p]); break;
         }
     }

@@ -18,6 +18,8 @@ typedef struct config {
     char spool[PATH_MAX];       /* spool folder */
     int threads;                /* render workers; 0 = one per core */
     int retention;              /* seconds finished jobs stay fetchable */
+    char job_visibility[16];    /* "private", "summary" or "open" */
+    char admin_group[64];       /* Unix group of admins, "" for root only */
     int max_connections;
     int max_connections_per_owner;
     int connection_reserve;     /* of max_connections, for owners of jobs */

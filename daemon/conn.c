@@ -152,6 +152,20 @@ int conn_count_owner(const char *owner)
     return n;
 }
 
+uint32_t conn_count_users(void)
+{
+    uint32_t n = 0;
+    for (const conn *c = C.list; c; c = c->next) {
+        if (!c->who.user[0])
+            continue;
+        const conn *d = C.list;
+        while (d != c && strcmp(d->who.user, c->who.user))
+            d = d->next;
+        n += d == c;        /* the first connection of its user */
+    }
+    return n;
+}
+
 uint32_t conn_parked_fds(void)
 {
     uint32_t n = 0;

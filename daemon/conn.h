@@ -115,6 +115,7 @@ conn *conn_by_id(uint64_t id);
 int conn_is_live(const conn *c);        /* still in the table */
 int conn_count(void);
 int conn_count_owner(const char *owner);
+uint32_t conn_count_users(void);        /* distinct users identified */
 uint32_t conn_parked_fds(void);         /* passed, not yet claimed, all */
 
 /* A job state as c's protocol version knows it: BLOCKED (version 3) is

@@ -373,6 +373,8 @@ static int recover_lost_tiles(job *j)
 static void recover_owner(spool_meta *m)
 {
     ident who;
+    if (!m->origin[0])
+        snprintf(m->origin, sizeof m->origin, "%s", m->owner);
     if (!strncmp(m->owner, "uid:", 4))
         ident_from_uid(strtoll(m->owner + 4, NULL, 10), -1, PROTO_OWNER_UNIX, &who);
     else if (!strncmp(m->owner, "tcp:", 4) || !m->owner[0])
@@ -1198,10 +1200,11 @@ static void intake_one(jobs_submission *s)
     pthread_cond_broadcast(&J.work);
     pthread_mutex_unlock(&J.lock);
     rt_scene_free(built);
-    log_info("job %" PRIu64 " accepted: %s from %s, %dx%d, %u spp, priority %d%s%s",
-             m->id, m->scene_name[0] ? m->scene_name : "(unnamed scene)", m->owner,
-             m->info.width, m->info.height, m->spp, m->priority,
-             m->label[0] ? ", label " : "", m->label);
+    log_action("submit", m->owner, m->id, "job %" PRIu64 " accepted: %s from %s, "
+               "%dx%d, %u spp, priority %d%s%s", m->id,
+               m->scene_name[0] ? m->scene_name : "(unnamed scene)", m->owner,
+               m->info.width, m->info.height, m->spp, m->priority,
+               m->label[0] ? ", label " : "", m->label);
     accept_event(s, m->id, 0);
 }
 
@@ -1350,7 +1353,7 @@ int jobs_owner_has_job(const char *owner)
     int has = 0;
     pthread_mutex_lock(&J.lock);
     for (job *j = J.head; j && !has; j = j->next)
-        has = !strcmp(j->m.owner, owner);
+        has = !strcmp(j->m.owner, owner) || !strcmp(j->m.origin, owner);
     pthread_mutex_unlock(&J.lock);
     return has;
 }
@@ -1603,22 +1606,34 @@ int jobs_snapshot_get(uint64_t id, jobs_snapshot *out)
     return j ? 0 : -1;
 }
 
-uint32_t jobs_foreach(uint32_t mask, uint32_t max,
+static int selected(const job *j, const jobs_select *sel)
+{
+    return (!sel->mask || (sel->mask & (1u << j->m.state))) &&
+           (!sel->owner || !strcmp(j->m.owner, sel->owner));
+}
+
+uint32_t jobs_foreach(const jobs_select *sel,
                       void (*fn)(void *ctx, const jobs_snapshot *s), void *ctx)
 {
     jobs_snapshot *s = malloc(sizeof *s);
-    uint32_t n = 0;
+    uint32_t n = 0, total = 0, from = 0;
     if (!s)
         return 0;
     pthread_mutex_lock(&J.lock);
+    if (sel->newest) {
+        for (job *j = J.head; j; j = j->next)
+            total += selected(j, sel);
+        from = total > sel->max ? total - sel->max : 0;
+    }
     int numbered = number_queue() == 0;
     for (job *j = J.head; j; j = j->next) {
-        if (mask && !(mask & (1u << j->m.state)))
+        if (!selected(j, sel))
             continue;
-        if (n++ < max) {
+        if (n >= from && n - from < sel->max) {
             snapshot_at(j, s, numbered);
             fn(ctx, s);
         }
+        n++;
     }
     pthread_mutex_unlock(&J.lock);
     free(s);

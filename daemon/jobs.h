@@ -105,7 +105,8 @@ int jobs_may_queue(const char *owner, proto_err *err);
 int jobs_disk_room(uint64_t need, char *err, size_t errlen);
 
 /* Whether owner has a job on the daemon, in any state (the connection
- * reserve is for them). */
+ * reserve is for them): a user, or an origin ("tcp:ADDR") that submitted
+ * one. */
 int jobs_owner_has_job(const char *owner);
 
 /* Takes ownership of s (freed by the intake thread). */
@@ -127,9 +128,18 @@ typedef struct jobs_snapshot {
 
 int jobs_snapshot_get(uint64_t id, jobs_snapshot *out);
 
-/* Calls fn for every job whose state bit is in mask (0: all), in id order,
- * up to max jobs; returns how many matched in all. */
-uint32_t jobs_foreach(uint32_t mask, uint32_t max,
+/* Which jobs jobs_foreach visits. */
+typedef struct jobs_select {
+    uint32_t mask;              /* state bits (1 << state); 0: all */
+    const char *owner;          /* only this owner's; NULL: everyone's */
+    uint32_t max;               /* at most this many */
+    int newest;                 /* the last max of them (highest ids),
+                                 * else the first */
+} jobs_select;
+
+/* Calls fn for the jobs sel selects, in id order; returns how many matched
+ * in all (also those past max). */
+uint32_t jobs_foreach(const jobs_select *sel,
                       void (*fn)(void *ctx, const jobs_snapshot *s), void *ctx);
 
 /* Changes; each returns 0 or -1 with err (NO_SUCH_JOB, JOB_STATE...). */

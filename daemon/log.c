@@ -1,7 +1,10 @@
 /*
- * log.c -- leveled, line-at-a-time logging to stderr (see log.h).
+ * log.c -- leveled, line-at-a-time logging to stderr (see log.h), and the
+ * audit trail of actions with their structured fields (log_action): native
+ * journal entries under systemd, the same fields in brackets on stderr.
  */
 #include <errno.h>
+#include <inttypes.h>
 #include <stdarg.h>
 #include <stdatomic.h>
 #include <stdio.h>
@@ -9,6 +12,8 @@
 #include <string.h>
 #include <time.h>
 #include <unistd.h>
+
+#include <systemd/sd-journal.h>
 
 #include "daemon/log.h"
 
@@ -69,6 +74,29 @@ static void vlog(enum log_level lv, int with_errno, const char *fmt, va_list ap)
     ssize_t w = write(STDERR_FILENO, line, (size_t)n);
     (void)w;
     errno = saved;
+}
+
+void log_action(const char *action, const char *user, uint64_t job,
+                const char *fmt, ...)
+{
+    char msg[1024], job_s[24] = "";
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    if (job)
+        snprintf(job_s, sizeof job_s, "%" PRIu64, job);
+    if (atomic_load(&cur_level) < LOG_LEVEL_INFO)
+        return;
+    /* the journal's own fields; if it cannot take them, the stream */
+    if (use_journal &&
+        sd_journal_send("MESSAGE=%s", msg, "PRIORITY=6", "ACTION=%s", action,
+                        "USER=%s", user, job ? "JOB=%s" : NULL, job_s, NULL) == 0)
+        return;
+    if (job)
+        log_info("%s [ACTION=%s USER=%s JOB=%s]", msg, action, user, job_s);
+    else
+        log_info("%s [ACTION=%s USER=%s]", msg, action, user);
 }
 
 #define LOG_FN(name, lv, en) \

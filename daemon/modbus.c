@@ -296,10 +296,16 @@ static int mb_answer(mb_conn *c, int64_t now)
         uint8_t draining = M.map->tab_bits[COIL_DRAINING];
         rc = modbus_reply(M.ctx, c->buf, (int)c->need, M.map);
         /* a valid write changed the mapping: apply it, sent or not */
-        if (M.map->tab_bits[COIL_PAUSED] != paused)
+        if (M.map->tab_bits[COIL_PAUSED] != paused) {
             jobs_set_paused(M.map->tab_bits[COIL_PAUSED]);
-        if (M.map->tab_bits[COIL_DRAINING] != draining)
+            log_action(paused ? "resume" : "pause", "modbus", 0, "%s by a Modbus "
+                       "write", paused ? "resume" : "pause");
+        }
+        if (M.map->tab_bits[COIL_DRAINING] != draining) {
             jobs_set_draining(M.map->tab_bits[COIL_DRAINING]);
+            log_action(draining ? "undrain" : "drain", "modbus", 0, "%s by a Modbus "
+                       "write", draining ? "undrain" : "drain");
+        }
     }
     modbus_set_socket(M.ctx, -1);
     if (rc < 0)

@@ -13,6 +13,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "daemon/access.h"
 #include "daemon/conn.h"
 #include "daemon/log.h"
 #include "daemon/request.h"
@@ -23,36 +24,63 @@
 
 static struct {
     int tile;                   /* SUBMIT's default tile side */
+    int64_t started_ms;         /* the daemon's start, for ADMIN's uptime */
 } R = {.tile = (int)PROTO_DEFAULT_TILE};
 
 void request_configure(int tile)
 {
     R.tile = tile;
+    if (!R.started_ms)
+        R.started_ms = jobs_now_ms();
+}
+
+/* A job record as c may see it (view: access_view's answer, not NONE):
+ * the state and priority in c's version's terms, what it may not see
+ * withheld. The views stay those of s. */
+static proto_job_info shown(const conn *c, const jobs_snapshot *s,
+                            enum access_view view)
+{
+    proto_job_info i = s->info;
+    i.state = conn_state_shown(c, s->info.state);
+    if (c->version < 4 && i.priority > PROTO_MAX_PRIORITY)
+        i.priority = PROTO_MAX_PRIORITY;    /* an admin's, PROTOCOL.md 7.19 */
+    if (view != ACCESS_FULL)
+        access_hide(&i);
+    return i;
+}
+
+static uint32_t host_flags(void)
+{
+    jobs_counts k;
+    jobs_counts_get(&k);
+    return (k.paused ? PROTO_HOST_PAUSED : 0) | (k.draining ? PROTO_HOST_DRAINING : 0);
 }
 
 typedef struct list_ctx {
     proto_job_info *jobs;
     jobs_snapshot *snaps;
     uint32_t n;
-    const conn *c;              /* whose version the states are shown in */
+    const conn *c;              /* whose version and user the records are for */
 } list_ctx;
 
 static void list_one(void *ctx, const jobs_snapshot *s)
 {
     list_ctx *l = ctx;
-    l->snaps[l->n] = *s;
-    l->jobs[l->n] = s->info;
+    jobs_snapshot *mine = &l->snaps[l->n];
+    *mine = *s;
     /* views must point into our copy, not the caller's scratch */
-    l->jobs[l->n].label = proto_str_from(l->snaps[l->n].label);
-    l->jobs[l->n].scene_name = proto_str_from(l->snaps[l->n].scene_name);
-    l->jobs[l->n].message = proto_str_from(l->snaps[l->n].message);
-    l->jobs[l->n].state = conn_state_shown(l->c, s->info.state);
+    mine->info.label = proto_str_from(mine->label);
+    mine->info.scene_name = proto_str_from(mine->scene_name);
+    mine->info.message = proto_str_from(mine->message);
+    mine->info.owner = proto_str_from(mine->owner);
+    l->jobs[l->n] = shown(l->c, mine, access_view(&l->c->who, mine->owner));
     l->n++;
 }
 
 static void on_list(conn *c, const proto_msg *m)
 {
-    uint32_t cap = PROTO_MAX_LIST_JOBS;
+    const proto_list *q = &m->u.list;
+    uint32_t cap = q->limit ? q->limit : PROTO_MAX_LIST_JOBS;
     list_ctx l = {calloc(cap, sizeof *l.jobs), calloc(cap, sizeof *l.snaps), 0, c};
     if (!l.jobs || !l.snaps) {
         free(l.jobs);
@@ -60,30 +88,170 @@ static void on_list(conn *c, const proto_msg *m)
         conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
         return;
     }
-    uint32_t mask = m->u.list.state_mask;
-    if (c->version < 3 && (mask & (1u << PROTO_JOB_QUEUED)))
-        mask |= 1u << PROTO_JOB_BLOCKED;    /* what it sees as queued */
-    uint32_t total = jobs_foreach(mask, cap, list_one, &l);
+    char user[PROTO_MAX_USER + 1];
+    snprintf(user, sizeof user, "%.*s", (int)q->user.len, q->user.ptr);
+    jobs_select sel = {.mask = q->state_mask, .max = cap, .newest = q->limit != 0};
+    if (c->version < 3 && (sel.mask & (1u << PROTO_JOB_QUEUED)))
+        sel.mask |= 1u << PROTO_JOB_BLOCKED;    /* what it sees as queued */
+    if (q->flags & PROTO_LIST_MINE)
+        sel.owner = c->who.user;
+    if (user[0] && (!sel.owner || !strcmp(sel.owner, user)))
+        sel.owner = user;
+    else if (user[0])
+        sel.mask = 0x80000000u;         /* mine and another's: none */
+    /* private: others' jobs are not there (PROTOCOL.md 9.2) */
+    if (access_view(&c->who, "") == ACCESS_NONE) {
+        if (sel.owner && strcmp(sel.owner, c->who.user))
+            sel.mask = 0x80000000u;
+        sel.owner = c->who.user;
+    }
+    uint32_t total = jobs_foreach(&sel, list_one, &l);
+    if (sel.newest)     /* newest first (7.21) */
+        for (uint32_t i = 0; i < l.n / 2; i++) {
+            proto_job_info t = l.jobs[i];
+            l.jobs[i] = l.jobs[l.n - 1 - i];
+            l.jobs[l.n - 1 - i] = t;
+        }
     proto_msg r = {.type = PROTO_LIST_REPLY, .tag = m->tag};
     r.u.list_reply.total = total;
     r.u.list_reply.count = l.n;
+    r.u.list_reply.host_flags = host_flags();
     r.u.list_reply.jobs = l.jobs;
     conn_send(c, &r);
     free(l.jobs);
     free(l.snaps);
 }
 
-static int owner_may_change(const conn *c, const jobs_snapshot *s)
+/* The job id as c may see it: 0 with *snap and *view filled, or -1 after
+ * answering NO_SUCH_JOB (no such job, or one c may not know of). */
+static int find_job(conn *c, const proto_msg *m, uint64_t id, jobs_snapshot *snap,
+                    enum access_view *view)
 {
-    return c->who.admin || !strcmp(c->who.user, s->owner);
+    if (jobs_snapshot_get(id, snap) == 0 &&
+        (*view = access_view(&c->who, snap->owner)) != ACCESS_NONE)
+        return 0;
+    char msg[64];
+    snprintf(msg, sizeof msg, "no job %" PRIu64, id);
+    conn_send_error(c, m->tag, id, PROTO_E_NO_SUCH_JOB, msg);
+    return -1;
+}
+
+static void on_status(conn *c, const proto_msg *m, jobs_snapshot *snap)
+{
+    enum access_view view;
+    if (find_job(c, m, m->u.job.job_id, snap, &view) < 0)
+        return;
+    proto_msg r = {.type = PROTO_STATUS_REPLY, .tag = m->tag};
+    r.u.status.job = shown(c, snap, view);
+    r.u.status.host_flags = host_flags();
+    conn_send(c, &r);
+}
+
+static void on_attach(conn *c, const proto_msg *m, jobs_snapshot *snap)
+{
+    const proto_attach *a = &m->u.attach;
+    enum access_view view;
+    if (find_job(c, m, a->job_id, snap, &view) < 0)
+        return;
+    if (view != ACCESS_FULL) {
+        char msg[160];
+        snprintf(msg, sizeof msg, "job %" PRIu64 " belongs to %s; only its owner "
+                 "and admins may fetch its image", a->job_id, snap->owner);
+        conn_send_error(c, m->tag, a->job_id, PROTO_E_PERMISSION, msg);
+        return;
+    }
+    if (stream_open(c, m->tag, a->job_id, a->flags, &a->have) == 0)
+        log_debug("%s: attached to job %" PRIu64, c->peer, a->job_id);
+}
+
+/* CANCEL and SET_PRIORITY. */
+static void on_change(conn *c, const proto_msg *m, jobs_snapshot *snap)
+{
+    int cancel = m->type == PROTO_CANCEL;
+    uint64_t id = cancel ? m->u.job.job_id : m->u.set_priority.job_id;
+    int32_t prio = cancel ? 0 : m->u.set_priority.priority;
+    enum access_view view;
+    proto_err err;
+    uint8_t state;
+    int rc;
+
+    if (find_job(c, m, id, snap, &view) < 0)
+        return;
+    if (!access_may_change(&c->who, snap->owner)) {
+        rc = -1;
+        proto_err_set(&err, PROTO_E_PERMISSION, "job %" PRIu64 " belongs to %s; "
+                      "only its owner and admins may %s it", id, snap->owner,
+                      cancel ? "cancel" : "re-prioritise");
+    } else if (cancel) {
+        char why[96];
+        snprintf(why, sizeof why, "cancelled by %s", c->who.user);
+        rc = jobs_cancel(id, why, &state, &err);
+        if (rc == 0)
+            log_action("cancel", c->who.user, id, "job %" PRIu64 " (%s's) "
+                       "cancelled by %s", id, snap->owner, c->who.user);
+    } else if ((rc = access_priority(&c->who, prio, &err)) == 0) {
+        rc = jobs_set_priority(id, prio, &state, &err);
+        if (rc == 0)
+            log_action("priority", c->who.user, id, "job %" PRIu64 " (%s's) "
+                       "priority %d -> %d by %s", id, snap->owner,
+                       (int)snap->info.priority, (int)prio, c->who.user);
+    }
+    if (rc < 0) {
+        conn_send_err(c, m->tag, id, &err);
+        return;
+    }
+    proto_msg r = {.type = PROTO_OK, .tag = m->tag};
+    r.u.ok.job_id = id;
+    r.u.ok.state = conn_state_shown(c, state);
+    conn_send(c, &r);
+}
+
+static void on_admin(conn *c, const proto_msg *m)
+{
+    static const char *ops[] = {NULL, "info", "pause", "resume", "drain", "undrain"};
+    uint8_t op = m->u.admin.op;
+    if (!c->who.admin) {
+        char msg[200];
+        snprintf(msg, sizeof msg, "ADMIN %s is for admins (root, the admin group, "
+                 "an admin token); %s is not one", ops[op], c->who.user);
+        conn_send_error(c, m->tag, 0, PROTO_E_PERMISSION, msg);
+        return;
+    }
+    if (op == PROTO_ADMIN_PAUSE || op == PROTO_ADMIN_RESUME)
+        jobs_set_paused(op == PROTO_ADMIN_PAUSE);
+    else if (op == PROTO_ADMIN_DRAIN || op == PROTO_ADMIN_UNDRAIN)
+        jobs_set_draining(op == PROTO_ADMIN_DRAIN);
+    if (op != PROTO_ADMIN_INFO)
+        log_action(ops[op], c->who.user, 0, "%s by %s", ops[op], c->who.user);
+    jobs_counts k;
+    jobs_counts_get(&k);
+    proto_msg r = {.type = PROTO_ADMIN_REPLY, .tag = m->tag};
+    proto_admin_reply *a = &r.u.admin_reply;
+    a->host_flags = (k.paused ? PROTO_HOST_PAUSED : 0) |
+                    (k.draining ? PROTO_HOST_DRAINING : 0);
+    a->workers = k.workers;
+    a->busy = k.busy;
+    a->queued = k.queued - k.blocked;
+    a->running = k.running;
+    a->blocked = k.blocked;
+    a->done = k.done;
+    a->failed = k.failed;
+    a->cancelled = k.cancelled;
+    a->connections = (uint32_t)conn_count();
+    a->users = conn_count_users();
+    a->uptime_ms = (uint64_t)(jobs_now_ms() - R.started_ms);
+    a->tiles_rendered = k.tiles_rendered;
+    a->rays = k.rays;
+    char sw[PROTO_MAX_SOFTWARE];
+    snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
+    a->software = proto_str_from(sw);
+    conn_send(c, &r);
 }
 
 static void on_request(conn *c, const proto_msg *m)
 {
     proto_msg r;
-    proto_err err;
     jobs_snapshot *snap = NULL;
-    uint8_t state;
 
     switch (m->type) {
     case PROTO_PING:
@@ -96,63 +264,28 @@ static void on_request(conn *c, const proto_msg *m)
     case PROTO_SUBMIT:
         upload_submit(c, m, R.tile);
         return;
-    case PROTO_ATTACH:
-        if (stream_open(c, m->tag, m->u.attach.job_id, m->u.attach.flags,
-                        &m->u.attach.have) == 0)
-            log_debug("%s: attached to job %" PRIu64, c->peer, m->u.attach.job_id);
-        return;
-    case PROTO_STATUS:
-        snap = malloc(sizeof *snap);
-        if (!snap || jobs_snapshot_get(m->u.job.job_id, snap) < 0) {
-            char msg[64];
-            snprintf(msg, sizeof msg, "no job %" PRIu64, m->u.job.job_id);
-            conn_send_error(c, m->tag, m->u.job.job_id, PROTO_E_NO_SUCH_JOB, msg);
-        } else {
-            memset(&r, 0, sizeof r);
-            r.type = PROTO_STATUS_REPLY;
-            r.tag = m->tag;
-            r.u.status.job = snap->info;
-            r.u.status.job.state = conn_state_shown(c, snap->info.state);
-            conn_send(c, &r);
-        }
-        free(snap);
-        return;
     case PROTO_LIST:
         on_list(c, m);
         return;
+    case PROTO_ADMIN:
+        on_admin(c, m);
+        return;
+    case PROTO_ATTACH:
+    case PROTO_STATUS:
     case PROTO_CANCEL:
-    case PROTO_SET_PRIORITY: {
-        uint64_t id = m->type == PROTO_CANCEL ? m->u.job.job_id
-                                              : m->u.set_priority.job_id;
-        snap = malloc(sizeof *snap);
-        int rc;
-        if (!snap || jobs_snapshot_get(id, snap) < 0) {
-            rc = -1;
-            proto_err_set(&err, PROTO_E_NO_SUCH_JOB, "no job %" PRIu64, id);
-        } else if (!owner_may_change(c, snap)) {
-            rc = -1;
-            proto_err_set(&err, PROTO_E_PERMISSION, "job %" PRIu64 " belongs to %s",
-                          id, snap->owner);
-        } else if (m->type == PROTO_CANCEL) {
-            char why[96];
-            snprintf(why, sizeof why, "cancelled by %s", c->who.user);
-            rc = jobs_cancel(id, why, &state, &err);
-        } else {
-            rc = jobs_set_priority(id, m->u.set_priority.priority, &state, &err);
-        }
-        free(snap);
-        if (rc < 0) {
-            conn_send_err(c, m->tag, id, &err);
+    case PROTO_SET_PRIORITY:
+        if (!(snap = malloc(sizeof *snap))) {
+            conn_send_error(c, m->tag, 0, PROTO_E_INTERNAL, "out of memory");
             return;
         }
-        memset(&r, 0, sizeof r);
-        r.type = PROTO_OK;
-        r.tag = m->tag;
-        r.u.ok.job_id = id;
-        r.u.ok.state = conn_state_shown(c, state);
-        conn_send(c, &r);
+        if (m->type == PROTO_ATTACH)
+            on_attach(c, m, snap);
+        else if (m->type == PROTO_STATUS)
+            on_status(c, m, snap);
+        else
+            on_change(c, m, snap);
+        free(snap);
         return;
-    }
     default:
         conn_send_error(c, m->tag, 0, PROTO_E_SEQUENCE, "that message is not expected "
                    "from a client now");

@@ -36,7 +36,9 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include "daemon/access.h"
 #include "daemon/conn.h"
+#include "daemon/ident.h"
 #include "daemon/request.h"
 #include "daemon/stream.h"
 #include "daemon/upload.h"
@@ -453,6 +455,8 @@ static void do_reload(void)
     n.threads = S.cfg.threads;
     S.cfg = n;
     request_configure(n.tile);
+    access_configure(n.job_visibility);
+    ident_configure(n.admin_group);     /* for connections from now on */
     conn_configure(n.output_budget_mib);
     log_set_level((enum log_level)n.log_level);
     jobs_config jc = jobs_cfg_of(&n);
@@ -526,6 +530,8 @@ int server_run(const config *cfg, server_reload_fn reload)
     conn_setup(S.ep);
     conn_configure(cfg->output_budget_mib);
     request_configure(cfg->tile);
+    access_configure(cfg->job_visibility);
+    ident_configure(cfg->admin_group);
 
     rt_error rerr;
     if (rt_device_init(cfg->embree_config, &rerr) < 0)
@@ -590,6 +596,11 @@ int server_run(const config *cfg, server_reload_fn reload)
                     } else if (si.ssi_signo == SIGUSR1 || si.ssi_signo == SIGUSR2) {
                         /* the queue's hold, as Modbus's pause coil sets it */
                         jobs_set_paused(si.ssi_signo == SIGUSR1);
+                        log_action(si.ssi_signo == SIGUSR1 ? "pause" : "resume",
+                                   "signal", 0, "%s by SIG%s from pid %u",
+                                   si.ssi_signo == SIGUSR1 ? "pause" : "resume",
+                                   si.ssi_signo == SIGUSR1 ? "USR1" : "USR2",
+                                   (unsigned)si.ssi_pid);
                     } else {
                         log_info("signal %u: shutting down", si.ssi_signo);
                         S.stopping = 1;

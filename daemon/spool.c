@@ -526,6 +526,7 @@ static char *meta_json(const spool_meta *m)
     json_object_set_new(o, "scene_name", json_string(m->scene_name));
     json_object_set_new(o, "owner", json_string(m->owner));
     json_object_set_new(o, "owner_uid", json_integer(m->owner_uid));
+    json_object_set_new(o, "origin", json_string(m->origin));
     json_object_set_new(o, "owner_auth", json_integer(m->owner_auth));
     json_object_set_new(o, "client_token", json_integer((json_int_t)m->client_token));
     json_object_set_new(o, "submitted_ms", json_integer(m->submitted_ms));
@@ -591,6 +592,8 @@ static int meta_parse(const char *text, size_t n, spool_meta *m)
     if (copy_str(m->label, sizeof m->label, json_object_get(o, "label")) < 0 ||
         copy_str(m->scene_name, sizeof m->scene_name, json_object_get(o, "scene_name")) < 0 ||
         copy_str(m->owner, sizeof m->owner, json_object_get(o, "owner")) < 0 ||
+        (json_object_get(o, "origin") &&
+         copy_str(m->origin, sizeof m->origin, json_object_get(o, "origin")) < 0) ||
         copy_str(m->message, sizeof m->message, json_object_get(o, "message")) < 0)
         goto out;
     if (json_object_get(o, "embree_isa") &&

@@ -38,6 +38,10 @@ typedef struct spool_meta {
                                      * spool older than users has "uid:N"
                                      * or "tcp:ADDR" (jobs.c converts) */
     int64_t owner_uid;              /* -1: none known */
+    char origin[80];                /* where it was submitted from: the
+                                     * user on the Unix socket, "tcp:ADDR"
+                                     * on TCP (the connection reserve's
+                                     * key before HELLO) */
     uint8_t owner_auth;             /* enum proto_owner_auth */
     uint64_t client_token;
     int64_t submitted_ms, started_ms, finished_ms;

@@ -16,6 +16,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "daemon/access.h"
 #include "daemon/conn.h"
 #include "daemon/log.h"
 #include "daemon/stream.h"
@@ -166,7 +167,8 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
         return;
     }
     proto_err qerr;
-    if (jobs_may_queue(c->who.user, &qerr) < 0) {
+    if (access_priority(&c->who, sb->priority, &qerr) < 0 ||
+        jobs_may_queue(c->who.user, &qerr) < 0) {
         conn_close_fds(files, nfiles);
         conn_send_err(c, m->tag, 0, &qerr);
         return;
@@ -195,6 +197,7 @@ void upload_submit(conn *c, const proto_msg *m, int tile)
         snprintf(mt->scene_name, sizeof mt->scene_name, "scene.json");
     snprintf(mt->owner, sizeof mt->owner, "%s", c->who.user);
     mt->owner_uid = c->who.uid;
+    snprintf(mt->origin, sizeof mt->origin, "%s", c->owner);
     mt->owner_auth = c->who.auth;
     mt->client_token = sb->client_token;
     mt->ov_width = (int32_t)sb->width;

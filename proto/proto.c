@@ -117,6 +117,12 @@ uint32_t proto_type_max_len(uint16_t type)
     return t ? t->max_len : 0;
 }
 
+uint16_t proto_type_since(uint16_t type)
+{
+    const struct type_info *t = type_find(type);
+    return t ? t->since : 0;
+}
+
 int proto_type_from_client(uint16_t type)
 {
     const struct type_info *t = type_find(type);

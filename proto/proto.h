@@ -241,6 +241,9 @@ const char *proto_type_name(uint16_t type);
  * type (SUBMIT_END's limit is also 0: check proto_type_name first). */
 uint32_t proto_type_max_len(uint16_t type);
 
+/* The first protocol version that has this type (0 for an unknown one). */
+uint16_t proto_type_since(uint16_t type);
+
 /* 1 if a client may send this type, 0 if only a server may (or unknown). */
 int proto_type_from_client(uint16_t type);
 

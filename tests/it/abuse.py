@@ -1339,9 +1339,10 @@ def stream_order(ctx):
 
 @case
 def streams_cancel_permission(ctx):
-    """9 unfinished jobs owned by the Unix-socket user: TCP (another owner)
-    gets PERMISSION for CANCEL/SET_PRIORITY, 8 streams and BUSY for the
-    ninth; the owner's CANCEL ends every stream with state cancelled."""
+    """9 unfinished jobs owned by the Unix-socket user: TCP (another owner,
+    anonymous) gets PERMISSION for CANCEL/SET_PRIORITY/ATTACH; the owner's
+    second connection gets 8 streams and BUSY for the ninth; the owner's
+    CANCEL ends every stream with state cancelled."""
     if not OPT.socket:
         raise Fail('needs --socket')
     with open(OPT.scene, 'rb') as f:
@@ -1369,13 +1370,20 @@ def one_owner_nine_jobs(scene):
         t.send(SET_PRIORITY, 141, struct.pack('<Qi', jobs[1], 5))
         expect_error(t, 'PERMISSION', 0, 'SET_PRIORITY of another owner\'s '
                      'job', tag=141)
+        # another owner may not fetch it either (PROTOCOL.md 9.2)
+        t.send(ATTACH, 143, pc.attach_payload(jobs[0], pc.F_PROGRESS))
+        expect_error(t, 'PERMISSION', 0, 'ATTACH of another owner\'s job',
+                     tag=143)
+        # the owner's second connection streams them
+        w = pc.Conn(OPT.socket, GUARD)
+        w.hello()
         for i, j in enumerate(jobs):
-            t.send(ATTACH, 150 + i, pc.attach_payload(j, pc.F_PROGRESS))
+            w.send(ATTACH, 150 + i, pc.attach_payload(j, pc.F_PROGRESS))
         infos, busy = set(), None
         deadline = time.monotonic() + GUARD
         while (len(infos) < 8 or busy is None) and \
                 time.monotonic() < deadline:
-            mtype, tag, p = recv(t, '9 ATTACHes')
+            mtype, tag, p = recv(w, '9 ATTACHes')
             if mtype == IMAGE_INFO:
                 infos.add(tag)
             elif mtype == ERROR:
@@ -1408,7 +1416,7 @@ def one_owner_nine_jobs(scene):
         ended = set()
         deadline = time.monotonic() + GUARD
         while len(ended) < 8 and time.monotonic() < deadline:
-            mtype, tag, p = recv(t, 'END after CANCEL')
+            mtype, tag, p = recv(w, 'END after CANCEL')
             if mtype == END:
                 e = pc.decode_end(p)
                 need(e['state'] == pc.CANCELLED, 'END state %d after CANCEL'
@@ -1417,6 +1425,7 @@ def one_owner_nine_jobs(scene):
         need(len(ended) == 8, 'only %d of 8 streams got END' % len(ended))
         u.send(CANCEL, 170, struct.pack('<Q', jobs[0]))
         expect_error(u, 'JOB_STATE', 0, 'CANCEL a cancelled job', tag=170)
+        w.close()
         t.close()
         jobs = []
     finally:

@@ -142,7 +142,8 @@ import json, sys
 j = json.loads(sys.stdin.read())
 assert j[\"job\"] == $id and j[\"state\"] == \"done\" and j[\"label\"] == \"detached one\"
 assert j[\"width\"] == 160 and j[\"tiles_done\"] == j[\"tiles_total\"] == 6'"
-check "list shows it with its label" sh -c "'$TESSERA' list | grep -E '^ *$id +done .*detached one'"
+owner=$("$TESSERA" --json status "$id" | python3 -c 'import json, sys; print(json.load(sys.stdin)["owner"])')
+check "list shows it with its owner ($owner) and label" sh -c "'$TESSERA' list | grep -E '^ *$id +$owner +done .*detached one'"
 check "list --json lines parse" sh -c "'$TESSERA' list --json | python3 -c '$JSON_LINES'"
 check "list --state queued leaves it out" sh -c "! '$TESSERA' list --state queued | grep -q 'detached one'"
 check "list --state done,failed keeps it" sh -c "'$TESSERA' list --state done,failed | grep -q 'detached one'"
@@ -154,7 +155,12 @@ check "the fetched image equals the one-shot" "$EXRCHECK" same "$T_TMP/f.exr" "$
 slow=$("$TESSERA" submit --detach scenes/fig1.json --spp 1024 --priority -5 2>/dev/null)
 check "priority" sh -c "'$TESSERA' priority $slow 7 | grep -q 'priority 7'"
 check "status shows the new priority" sh -c "'$TESSERA' status $slow | grep -q 'priority: *7'"
-check_fails "priority out of range" 64 "expected an integer -100..100" "$TESSERA" priority "$slow" 101
+check_fails "priority out of range" 64 "expected an integer -100..100 .admins to 1000." \
+    "$TESSERA" priority "$slow" 1001
+# above 100 is an admin's (PROTOCOL.md 9.3); this client is not one (it is
+# $owner, over TCP); the admins' side is in users.sh
+check_fails "priority 101 by a user: PERMISSION, 77" 77 "priorities above 100 are for admins" \
+    "$TESSERA" priority "$slow" 101
 check "cancel" sh -c "'$TESSERA' cancel $slow | grep -q cancelled"
 check_fails "wait on a cancelled job exits 2" 2 "job $slow was cancelled" "$TESSERA" wait "$slow"
 check_fails "cancel a finished job: 65" 65 "" "$TESSERA" cancel "$slow"
