@@ -10,6 +10,9 @@
  *   jobs/<id>/meta.json  the job's settings and state, replaced atomically
  *   jobs/<id>/upload     the scene JSON followed by its attachments
  *   jobs/<id>/tiles      append-only log of encoded tiles (with CRCs)
+ *   accounting.db        what every job used (daemon/acct.h), an SQLite
+ *                        database with its -wal and -shm files; it outlives
+ *                        the jobs
  *
  * A job exists once its folder has been renamed into jobs/ (after fsync of
  * everything in it): that is the moment "accepted" may be sent. A tile
