@@ -57,7 +57,7 @@ CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/stream.c client/ui.c
 TOOLS_SRC  := tools/mkmesh.c
 
-UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool
+UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool test_acct
 
 RENDER_OBJ := $(RENDER_SRC:%.c=$(B)/%.o)
 EXRIO_OBJ  := $(EXRIO_SRC:%.c=$(B)/%.o)
@@ -107,6 +107,10 @@ $(B)/tests/test_spool: $(B)/tests/unit/test_spool.o $(B)/daemon/spool.o \
                       $(B)/daemon/log.o $(PROTO_OBJ) $(B)/libexrio.a
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) -o $@ $^ -ljansson $(LIBS_EXR)
+
+$(B)/tests/test_acct: $(B)/tests/unit/test_acct.o $(B)/daemon/acct.o
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_SQLITE) -lm
 
 $(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
 	@mkdir -p $(dir $@)
