@@ -74,8 +74,8 @@ typedef struct acct_job {
     int64_t submitted_ms;           /* Unix ms; with job_id, the row's key */
     char owner[ACCT_MAX_OWNER + 1]; /* user name, not empty */
     int64_t uid;                    /* -1: unknown */
-    char auth[8];                   /* how the owner was told: "unix",
-                                     * "munge", "token", "none" */
+    char auth[8];                   /* how the owner was identified:
+                                     * "unix", "munge", "token", "none" */
     int64_t started_ms, ended_ms;   /* Unix ms; 0: not yet */
     char outcome[12];               /* "" while it runs (ended_ms 0);
                                      * "done", "failed" or "cancelled" once
