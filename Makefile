@@ -39,6 +39,7 @@ LDFLAGS += $(SANFLAGS) -pthread
 LIBS_RENDER := -lembree3 -ljansson -lm
 LIBS_EXR    := -lOpenEXRCore-3_1 -lpng16 -lz -lm
 LIBS_SYSTEMD := -lsystemd
+LIBS_SQLITE := -lsqlite3
 
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
@@ -48,7 +49,7 @@ DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/request.c \
               daemon/conn.c daemon/stream.c daemon/upload.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c \
-              daemon/access.c
+              daemon/access.c daemon/acct.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \
@@ -56,7 +57,7 @@ CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/stream.c client/ui.c
 TOOLS_SRC  := tools/mkmesh.c
 
-UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool
+UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool test_acct
 
 RENDER_OBJ := $(RENDER_SRC:%.c=$(B)/%.o)
 EXRIO_OBJ  := $(EXRIO_SRC:%.c=$(B)/%.o)
@@ -86,7 +87,8 @@ $(B)/libexrio.a: $(EXRIO_OBJ)
 	rm -f $@; ar rcs $@ $^
 
 $(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
-	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR) $(LIBS_SYSTEMD) -lmodbus
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR) $(LIBS_SYSTEMD) -lmodbus \
+	    $(LIBS_SQLITE)
 
 $(B)/tessera: $(CLIENT_OBJ) $(PROTO_OBJ) $(B)/libexrio.a
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)
@@ -105,6 +107,10 @@ $(B)/tests/test_spool: $(B)/tests/unit/test_spool.o $(B)/daemon/spool.o \
                       $(B)/daemon/log.o $(PROTO_OBJ) $(B)/libexrio.a
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) -o $@ $^ -ljansson $(LIBS_EXR) $(LIBS_SYSTEMD)
+
+$(B)/tests/test_acct: $(B)/tests/unit/test_acct.o $(B)/daemon/acct.o
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_SQLITE) -lm
 
 $(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
 	@mkdir -p $(dir $@)
