@@ -46,7 +46,8 @@ RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
               render/trace.c render/camera.c render/sphere.c render/meshfile.c
 EXRIO_SRC  := exrio/exrio.c exrio/exrrle.c exrio/preview.c exrio/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
-              daemon/spool.c daemon/jobs.c daemon/server.c daemon/request.c \
+              daemon/spool.c daemon/jobs.c daemon/sched.c daemon/worker.c \
+              daemon/intake.c daemon/server.c daemon/request.c \
               daemon/conn.c daemon/stream.c daemon/upload.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c \
               daemon/access.c daemon/acct.c

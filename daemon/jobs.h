@@ -14,6 +14,11 @@
  *
  * One mutex guards the table. A job is reference counted so that a stream
  * can keep reading its tiles while the job is expired or cancelled.
+ *
+ * The layer is four files sharing daemon/jobs_int.h: jobs.c (the table,
+ * each job's life, recovery, queries and changes), sched.c (the order of
+ * work and the scene memory budget), worker.c (the render workers) and
+ * intake.c (the intake thread and the disk budget).
  */
 #ifndef TESSERA_JOBS_H
 #define TESSERA_JOBS_H
