@@ -515,7 +515,7 @@ class Bench:
         d = tempfile.mkdtemp(prefix='bounds.', dir=self.tmp)
         conf = os.path.join(d, 'bounds.conf')
         with open(conf, 'w') as f:
-            f.write('max_connections = 400\nmax_connections_per_owner = 300\n')
+            f.write('max_connections = 400\nmax_connections_per_user = 300\n')
         p, addr, sock = self.start_tesserad(d, ['--config', conf], 'info')
         res = {}
         try:

@@ -174,7 +174,7 @@ static const char exit_table[] =
     "   66  cannot read the scene or a mesh file; no such job\n"
     "   69  unavailable: cannot connect; the server refused, or stayed busy\n"
     "       past --wait-busy; a limit on your own jobs or work (LIMIT, not\n"
-    "       retried: e.g. max_jobs_per_owner jobs queued or running already)\n"
+    "       retried: e.g. max_jobs_per_user jobs queued or running already)\n"
     "   73  cannot create or write the output file\n"
     "   75  temporary failure: the connection broke, or the server stopped\n"
     "       answering (--server-timeout), and it did not come back within\n"

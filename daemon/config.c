@@ -32,9 +32,12 @@ typedef struct key {
     const char *def;
     const char *arg;        /* placeholder in --help */
     const char *help;
+    size_t uoff;            /* per-user key: 1 + its offset in config_user;
+                             * 0: top-level only */
 } key;
 
 #define OFF(f) offsetof(config, f)
+#define UOFF(f) (offsetof(config_user, f) + 1)
 #define SZ(f) sizeof(((config *)0)->f)
 /* a default that proto/limits.h owns, as the table's text */
 #define DEF_(x) #x
@@ -42,70 +45,84 @@ typedef struct key {
 
 static const key keys[] = {
     {"listen", K_STR, OFF(listen), SZ(listen), 0, 0, "127.0.0.1:7411",
-     "HOST:PORT", "TCP address to serve jobs on (\"\" for none)"},
+     "HOST:PORT", "TCP address to serve jobs on (\"\" for none)", 0},
     {"socket", K_STR, OFF(socket_path), SZ(socket_path), 0, 0,
-     "/run/tesserad/tesserad.sock", "PATH", "Unix socket for local users (\"\" for none)"},
+     "/run/tesserad/tesserad.sock", "PATH", "Unix socket for local users (\"\" for none)", 0},
     {"spool", K_STR, OFF(spool), SZ(spool), 0, 0, "/var/lib/tesserad",
-     "DIR", "where accepted jobs and their tiles are kept"},
+     "DIR", "where accepted jobs and their tiles are kept", 0},
     {"spool_min_free", K_INT, OFF(spool_min_free_mib), 0, 0, 1 << 20, "64",
-     "MIB", "disk the spool keeps free: jobs that would need it are refused"},
+     "MIB", "disk the spool keeps free: jobs that would need it are refused", 0},
     {"scene_memory", K_INT, OFF(scene_memory_mib), 0, 0, 1 << 30, "0",
-     "MIB", "memory of built scenes at once (0: half the machine's)"},
+     "MIB", "memory of built scenes at once (0: half the machine's)", 0},
     {"threads", K_INT, OFF(threads), 0, 0, 1024, "0",
-     "N", "render worker threads (0: one per core)"},
+     "N", "render worker threads (0: one per core)", 0},
     {"retention", K_INT, OFF(retention), 0, 0, 365 * 86400, "86400",
-     "SECONDS", "how long finished jobs stay fetchable"},
+     "SECONDS", "how long finished jobs stay fetchable", 0},
     {"job_visibility", K_CHOICE, OFF(job_visibility), SZ(job_visibility), 0, 0,
      "summary", "private|summary|open",
-     "what users see of others' jobs: nothing, owner/state/progress, or all"},
+     "what users see of others' jobs: nothing, owner/state/progress, or all", 0},
     {"admin_group", K_STR, OFF(admin_group), SZ(admin_group), 0, 0, "",
-     "GROUP", "Unix group whose members are admins (\"\": root only)"},
+     "GROUP", "Unix group whose members are admins (\"\": root only)", 0},
     {"max_connections", K_INT, OFF(max_connections), 0, 1, 4096,
      DEF(PROTO_MAX_CONNECTIONS),
-     "N", "open client connections at most"},
-    {"max_connections_per_owner", K_INT, OFF(max_connections_per_owner), 0, 1, 4096,
+     "N", "open client connections at most", 0},
+    {"max_connections_per_user", K_INT, OFF(max_connections_per_user), 0, 1, 4096,
      DEF(PROTO_MAX_CONNECTIONS_PER_OWNER),
-     "N", "open connections of one owner (uid, or TCP address) at most"},
+     "N", "open connections of one user (before HELLO: of one TCP address)",
+     UOFF(max_connections_per_user)},
     {"connection_reserve", K_INT, OFF(connection_reserve), 0, 0, 4096,
      DEF(PROTO_CONNECTION_RESERVE),
-     "N", "of max_connections, the last N only for owners of a job"},
+     "N", "of max_connections, the last N only for owners of a job", 0},
     {"output_budget", K_INT, OFF(output_budget_mib), 0, 16, 1 << 20,
      DEF(PROTO_OUTPUT_BUDGET_MIB),
-     "MIB", "pending output of all connections before streams wait"},
+     "MIB", "pending output of all connections before streams wait", 0},
     {"max_jobs", K_INT, OFF(max_jobs), 0, 1, 100000, "1000",
-     "N", "queued and running jobs at most"},
-    {"max_jobs_per_owner", K_INT, OFF(max_jobs_per_owner), 0, 1, 100000,
+     "N", "queued and running jobs at most", 0},
+    {"max_jobs_per_user", K_INT, OFF(max_jobs_per_user), 0, 1, 100000,
      DEF(PROTO_MAX_JOBS_PER_OWNER),
-     "N", "queued and running jobs of one owner at most"},
+     "N", "jobs of one user queued, running or blocked at most",
+     UOFF(max_jobs_per_user)},
+    {"max_running_per_user", K_INT, OFF(max_running_per_user), 0, 0, 100000, "0",
+     "N", "jobs of one user running at once (0: no limit but the workers)",
+     UOFF(max_running_per_user)},
+    {"max_spool_per_user", K_INT, OFF(max_spool_per_user_mib), 0, 0, 1 << 30,
+     DEF(PROTO_MAX_SPOOL_PER_USER_MIB),
+     "MIB", "one user's uploads and images in the spool (0: no limit)",
+     UOFF(max_spool_per_user_mib)},
     {"max_job_samples", K_I64, OFF(max_job_samples), 0, 1, 1L << 41,
      DEF(PROTO_MAX_JOB_SAMPLES),
-     "N", "width x height x spp of one job at most"},
+     "N", "width x height x spp of one job at most", UOFF(max_job_samples)},
+    {"fairshare_weight", K_INT, OFF(fairshare_weight), 0, 1, 1000000, "100",
+     "N", "a user's share of the workers, relative to the others' weights",
+     UOFF(fairshare_weight)},
+    {"fairshare_half_life", K_INT, OFF(fairshare_half_life), 0, 60, 365 * 86400,
+     "86400", "SECONDS", "how long past render time takes to count half", 0},
     {"max_job_output", K_INT, OFF(max_job_output_mib), 0, 1, 1 << 20,
      DEF(PROTO_MAX_JOB_OUTPUT_MIB),
-     "MIB", "one job's image (its tiles, uncompressed) at most"},
+     "MIB", "one job's image (its tiles, uncompressed) at most", 0},
     {"max_job_time", K_INT, OFF(max_job_time), 0, 0, 365 * 86400,
      DEF(PROTO_MAX_JOB_TIME_S),
-     "SECONDS", "render time of one job before it fails (0: no limit)"},
+     "SECONDS", "render time of one job before it fails (0: no limit)", 0},
     {"handshake_timeout", K_INT, OFF(handshake_timeout), 0, 1, 3600,
      DEF(PROTO_HANDSHAKE_TIMEOUT_S),
-     "SECONDS", "time a new connection has to say HELLO"},
+     "SECONDS", "time a new connection has to say HELLO", 0},
     {"idle_timeout", K_INT, OFF(idle_timeout), 0, 1, 86400,
      DEF(PROTO_IDLE_TIMEOUT_S),
-     "SECONDS", "silence after which an idle connection is closed"},
+     "SECONDS", "silence after which an idle connection is closed", 0},
     {"log_level", K_LOGLEVEL, OFF(log_level), 0, 0, 0, "info",
-     "LEVEL", "error, warn, info or debug"},
+     "LEVEL", "error, warn, info or debug", 0},
     /* "64": PROTO_DEFAULT_TILE (an unsigned literal, so not DEF()),
      * checked in config_defaults */
     {"tile", K_INT, OFF(tile), 0, RT_MIN_TILE, RT_MAX_TILE, "64",
-     "N", "default tile side in pixels"},
+     "N", "default tile side in pixels", 0},
     {"modbus", K_STR, OFF(modbus), SZ(modbus), 0, 0, "",
-     "HOST:PORT", "Modbus TCP status server (\"\" for off; e.g. 127.0.0.1:1502)"},
+     "HOST:PORT", "Modbus TCP status server (\"\" for off; e.g. 127.0.0.1:1502)", 0},
     {"modbus_writes", K_INT, OFF(modbus_writes), 0, 0, 1, "0",
-     "0|1", "allow Modbus writes (pause, resume, drain)"},
+     "0|1", "allow Modbus writes (pause, resume, drain)", 0},
     {"modbus_max_connections", K_INT, OFF(modbus_max_connections), 0, 1, 256, "16",
-     "N", "Modbus connections at most"},
+     "N", "Modbus connections at most", 0},
     {"embree_config", K_EMBREE, OFF(embree_config), SZ(embree_config), 0, 0, "",
-     "STRING", "Embree device settings, e.g. isa=avx2 (\"\": the CPU's widest)"},
+     "STRING", "Embree device settings, e.g. isa=avx2 (\"\": the CPU's widest)", 0},
 };
 
 #define NKEYS ((int)(sizeof keys / sizeof keys[0]))
@@ -115,6 +132,13 @@ const char *config_key_name(int i) { return keys[i].name; }
 const char *config_key_help(int i) { return keys[i].help; }
 const char *config_key_arg(int i) { return keys[i].arg; }
 
+/* Keys of earlier versions, taken as their new names (with a warning) so
+ * that an old config file still loads. */
+static const struct { const char *old, *now; } renamed[] = {
+    {"max_jobs_per_owner", "max_jobs_per_user"},
+    {"max_connections_per_owner", "max_connections_per_user"},
+};
+
 static const key *find_key(const char *name)
 {
     char norm[64];
@@ -123,16 +147,22 @@ static const key *find_key(const char *name)
         return NULL;
     for (size_t i = 0; i <= n; i++)
         norm[i] = name[i] == '-' ? '_' : name[i];
+    for (size_t i = 0; i < sizeof renamed / sizeof renamed[0]; i++)
+        if (!strcmp(norm, renamed[i].old)) {
+            log_warnx("%s is now called %s (per user: docs/SCHEDULING.md); "
+                      "please rename it", renamed[i].old, renamed[i].now);
+            snprintf(norm, sizeof norm, "%s", renamed[i].now);
+        }
     for (int i = 0; i < NKEYS; i++)
         if (!strcmp(keys[i].name, norm))
             return &keys[i];
     return NULL;
 }
 
-static int set_value(config *c, const key *k, const char *v, char *err,
-                     size_t errlen)
+/* Sets the value at p (k's field of a config, or of a config_user). */
+static int set_value_at(char *p, const key *k, const char *v, char *err,
+                        size_t errlen)
 {
-    char *p = (char *)c + k->off;
     switch (k->type) {
     case K_INT: {
         char *end;
@@ -205,7 +235,8 @@ void config_defaults(config *c)
     char err[256];
     memset(c, 0, sizeof *c);
     for (int i = 0; i < NKEYS; i++)
-        if (set_value(c, &keys[i], keys[i].def, err, sizeof err) < 0)
+        if (set_value_at((char *)c + keys[i].off, &keys[i], keys[i].def, err,
+                         sizeof err) < 0)
             fatalx(EX_SOFTWARE, "built-in default: %s", err);
     if (c->tile != (int)PROTO_DEFAULT_TILE)
         fatalx(EX_SOFTWARE, "built-in default tile %d is not the protocol's %u",
@@ -220,7 +251,7 @@ int config_set(config *c, const char *name, const char *value, char *err,
         snprintf(err, errlen, "unknown key '%s'", name);
         return -1;
     }
-    return set_value(c, k, value, err, errlen);
+    return set_value_at((char *)c + k->off, k, value, err, errlen);
 }
 
 static char *trim(char *s)
@@ -238,12 +269,60 @@ static char *trim(char *s)
  * output loads again. */
 #define CONFIG_MAX_LINE (PATH_MAX + 64)
 
+/* A new [user NAME] section's values (all unset), or NULL with msg. */
+static config_user *user_section(config *c, const char *s, char *msg, size_t n)
+{
+    size_t len = strlen(s);
+    if (len < 7 || strncmp(s, "[user ", 6) || s[len - 1] != ']') {
+        snprintf(msg, n, "expected '[user NAME]', got '%.80s'", s);
+        return NULL;
+    }
+    char nm[PROTO_MAX_USER + 2];
+    size_t k = len - 7;
+    const char *p = s + 6;
+    while (k > 0 && *p == ' ') {
+        p++;
+        k--;
+    }
+    while (k > 0 && p[k - 1] == ' ')
+        k--;
+    int ok = k > 0 && k <= PROTO_MAX_USER && p[0] != '-';
+    for (size_t i = 0; ok && i < k; i++)
+        ok = isalnum((unsigned char)p[i]) || p[i] == '.' || p[i] == '_' ||
+             p[i] == '-' || (p[i] == '$' && i == k - 1);
+    if (!ok) {
+        snprintf(msg, n, "[user NAME]: '%.*s' is not a user name (letters, "
+                 "digits, '.', '_', '-', at most %u bytes)", (int)(k > 80 ? 80 : k),
+                 p, PROTO_MAX_USER);
+        return NULL;
+    }
+    memcpy(nm, p, k);
+    nm[k] = '\0';
+    for (int i = 0; i < c->nusers; i++)
+        if (!strcmp(c->users[i].name, nm)) {
+            snprintf(msg, n, "[user %s] appears twice", nm);
+            return NULL;
+        }
+    if (c->nusers == CONFIG_MAX_USERS) {
+        snprintf(msg, n, "more than %d [user] sections", CONFIG_MAX_USERS);
+        return NULL;
+    }
+    config_user *u = &c->users[c->nusers++];
+    memset(u, 0, sizeof *u);
+    memcpy(u->name, nm, k + 1);
+    u->fairshare_weight = u->max_jobs_per_user = u->max_running_per_user =
+        u->max_connections_per_user = u->max_spool_per_user_mib = -1;
+    u->max_job_samples = -1;
+    return u;
+}
+
 /* The lines of f into c; name (a path) is what errors call it. */
 static int config_read(config *c, FILE *f, const char *name, char *err,
                        size_t errlen)
 {
     char line[CONFIG_MAX_LINE], msg[512];
     int lineno = 0, rc = 0;
+    config_user *user = NULL;       /* inside its [user NAME] section */
 
     while (fgets(line, sizeof line, f)) {
         lineno++;
@@ -256,6 +335,14 @@ static int config_read(config *c, FILE *f, const char *name, char *err,
         char *s = trim(line);
         if (*s == '\0' || *s == '#')
             continue;
+        if (*s == '[') {
+            if (!(user = user_section(c, s, msg, sizeof msg))) {
+                snprintf(err, errlen, "%s:%d: %s", name, lineno, msg);
+                rc = -1;
+                break;
+            }
+            continue;
+        }
         char *eq = strchr(s, '=');
         if (!eq) {
             snprintf(err, errlen, "%s:%d: expected 'key = value', got '%s'",
@@ -270,8 +357,21 @@ static int config_read(config *c, FILE *f, const char *name, char *err,
             v[vl - 1] = '\0';
             v++;
         }
-        if (config_set(c, k, v, msg, sizeof msg) < 0) {
-            snprintf(err, errlen, "%s:%d: %s", name, lineno, msg);
+        const key *kk = user ? find_key(k) : NULL;
+        if (user && kk && !kk->uoff) {
+            snprintf(err, errlen, "%s:%d: %s is not a per-user setting: put it "
+                     "before the first [user] section", name, lineno, kk->name);
+            rc = -1;
+            break;
+        }
+        if (user ? (!kk ? (snprintf(msg, sizeof msg, "unknown key '%s'", k), -1)
+                        : set_value_at((char *)user + kk->uoff - 1, kk, v, msg,
+                                       sizeof msg))
+                 : config_set(c, k, v, msg, sizeof msg) < 0) {
+            snprintf(err, errlen, "%s:%d: %s%s%s", name, lineno,
+                     user ? "[user " : "", user ? user->name : "", user ? "] " : "");
+            size_t at = strlen(err);
+            snprintf(err + at, errlen - at, "%s", msg);
             rc = -1;
             break;
         }
@@ -329,6 +429,21 @@ void config_dump(const config *c, FILE *f)
         case K_EMBREE:
         case K_CHOICE: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
         case K_LOGLEVEL: fprintf(f, "%s = %s\n", k->name, levels[*(const int *)p]); break;
+        }
+    }
+    /* the [user] sections, with what each sets */
+    for (int u = 0; u < c->nusers; u++) {
+        const config_user *cu = &c->users[u];
+        fprintf(f, "\n[user %s]\n", cu->name);
+        for (int i = 0; i < NKEYS; i++) {
+            const key *k = &keys[i];
+            if (!k->uoff)
+                continue;
+            const char *p = (const char *)cu + k->uoff - 1;
+            if (k->type == K_I64 && *(const int64_t *)p >= 0)
+                fprintf(f, "%s = %lld\n", k->name, (long long)*(const int64_t *)p);
+            else if (k->type == K_INT && *(const int *)p >= 0)
+                fprintf(f, "%s = %d\n", k->name, *(const int *)p);
         }
     }
 }

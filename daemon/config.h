@@ -10,7 +10,22 @@
 #include <stdint.h>
 #include <stdio.h>
 
+#include "proto/limits.h"
 #include "render/limits.h"
+
+/* [user NAME] sections: per-user values of the per-user keys (quotas and
+ * the fair-share weight); -1 where the section does not set one, and the
+ * top-level value applies (quota.c). */
+#define CONFIG_MAX_USERS 256
+typedef struct config_user {
+    char name[PROTO_MAX_USER + 1];
+    int fairshare_weight;
+    int max_jobs_per_user;
+    int max_running_per_user;
+    int max_connections_per_user;
+    int max_spool_per_user_mib;
+    int64_t max_job_samples;
+} config_user;
 
 typedef struct config {
     char listen[256];           /* HOST:PORT for TCP, "" for none */
@@ -21,12 +36,16 @@ typedef struct config {
     char job_visibility[16];    /* "private", "summary" or "open" */
     char admin_group[64];       /* Unix group of admins, "" for root only */
     int max_connections;
-    int max_connections_per_owner;
+    int max_connections_per_user;
     int connection_reserve;     /* of max_connections, for owners of jobs */
     int output_budget_mib;      /* pending output of all connections */
     int max_jobs;               /* queued + running, whole daemon */
-    int max_jobs_per_owner;     /* queued + running, one owner */
+    int max_jobs_per_user;      /* queued + running + blocked, one user */
+    int max_running_per_user;   /* running at once, one user; 0: any */
+    int max_spool_per_user_mib; /* one user's uploads and images; 0: any */
     int64_t max_job_samples;    /* width x height x spp of one job */
+    int fairshare_weight;       /* a user's share (docs/SCHEDULING.md) */
+    int fairshare_half_life;    /* seconds for past usage to count half */
     int max_job_output_mib;     /* one job's worst-case image */
     int max_job_time;           /* seconds of rendering, 0: no limit */
     int spool_min_free_mib;     /* the spool's disk keeps this much free */
@@ -39,6 +58,8 @@ typedef struct config {
     int modbus_writes;          /* 1: coils/registers may be written */
     int modbus_max_connections;
     char embree_config[RT_MAX_EMBREE_CONFIG + 1];  /* rtcNewDevice's string */
+    config_user users[CONFIG_MAX_USERS];
+    int nusers;
 } config;
 
 /* Fills c with the built-in defaults. */
@@ -49,7 +70,9 @@ void config_defaults(config *c);
 int config_set(config *c, const char *key, const char *value,
                char *err, size_t errlen);
 
-/* Reads "key = value" lines (# comments, blank lines) from path into c.
+/* Reads "key = value" lines (# comments, blank lines) from path into c;
+ * after a "[user NAME]" line, the per-user keys set NAME's values (and no
+ * other key may follow).
  * Errors name the file and line: "tesserad.conf:7: unknown key 'thread'".
  * Returns 0 or -1. */
 int config_load(config *c, const char *path, char *err, size_t errlen);

@@ -17,6 +17,7 @@
 
 #include "daemon/jobs_int.h"
 #include "daemon/log.h"
+#include "daemon/quota.h"
 #include "exrio/exrio.h"
 #include "render/render.h"
 
@@ -193,8 +194,10 @@ static void accept_event(jobs_submission *s, uint64_t id, int existing)
  * by how much. */
 static int work_check(const spool_meta *m, char *err, size_t errlen)
 {
+    quota q;
+    quota_get(m->owner, &q);
+    int64_t max_samples = q.max_job_samples;
     pthread_mutex_lock(&J.lock);
-    int64_t max_samples = J.cfg.max_job_samples;
     uint64_t max_out = J.cfg.max_job_output;
     uint64_t max_mem = J.cfg.scene_memory;
     pthread_mutex_unlock(&J.lock);
@@ -211,9 +214,9 @@ static int work_check(const spool_meta *m, char *err, size_t errlen)
     uint64_t out = (uint64_t)m->info.width * (uint64_t)m->info.height * 4 * (fl ? 4 : 2);
     if (samples > (uint64_t)max_samples) {
         snprintf(err, errlen, "%dx%d at %u spp is %" PRIu64 " samples; this "
-                 "server takes at most %" PRId64 " per job (max_job_samples): "
+                 "server takes at most %" PRId64 " per job of %s (max_job_samples): "
                  "lower the resolution or the samples", m->info.width,
-                 m->info.height, m->spp, samples, max_samples);
+                 m->info.height, m->spp, samples, max_samples, m->owner);
         return -1;
     }
     if (out > max_out) {
@@ -225,6 +228,47 @@ static int work_check(const spool_meta *m, char *err, size_t errlen)
         return -1;
     }
     return 0;
+}
+
+/* Bytes of the spool that j holds: its tile log, and its upload while it
+ * may still render. With J.lock. */
+static uint64_t spool_held(const job *j)
+{
+    uint64_t n = spool_tiles_bytes(j->tiles);
+    if (job_active(j)) {
+        n += j->m.scene_size;
+        for (uint32_t i = 0; i < j->m.nattach; i++)
+            n += j->m.attach_size[i];
+    }
+    return n;
+}
+
+/* Whether m's owner may spool this job (its upload, on disk already, and
+ * its image at worst) within max_spool_per_user: 0, or -1 with err naming
+ * the quota, its value and the use. */
+static int user_spool_check(const spool_meta *m, uint64_t image, char *err,
+                            size_t errlen)
+{
+    quota q;
+    quota_get(m->owner, &q);
+    if (!q.max_spool)
+        return 0;
+    uint64_t upload = m->scene_size, held = 0;
+    for (uint32_t i = 0; i < m->nattach; i++)
+        upload += m->attach_size[i];
+    pthread_mutex_lock(&J.lock);
+    for (job *j = J.head; j; j = j->next)
+        if (!strcmp(j->m.owner, m->owner))
+            held += spool_held(j);
+    pthread_mutex_unlock(&J.lock);
+    if (held + upload + image <= q.max_spool)
+        return 0;
+    snprintf(err, errlen, "%s's jobs hold %" PRIu64 " MiB of the spool and this "
+             "one needs up to %" PRIu64 " MiB more; the limit is %" PRIu64 " MiB "
+             "(max_spool_per_user): fetch finished jobs and let them expire, or "
+             "cancel some", m->owner, held >> 20, (upload + image + (1u << 20) - 1) >> 20,
+             q.max_spool >> 20);
+    return -1;
 }
 
 static void intake_one(jobs_submission *s)
@@ -264,7 +308,7 @@ static void intake_one(jobs_submission *s)
      * comes, not twice, and takes no memory while it waits. */
     pthread_mutex_lock(&J.lock);
     int runs_now = !J.draining &&
-                   sched_ahead(m->priority, UINT64_MAX) < (uint32_t)J.nworkers &&
+                   sched_ahead(m->owner, m->priority, UINT64_MAX) < (uint32_t)J.nworkers &&
                    /* and its scene surely fits the budget: a mesh file's
                     * bytes grow ~13x when built (rt_scene_memory) */
                    sched_mem_used(NULL) + 16 * (uint64_t)size + (1u << 20) <=
@@ -304,8 +348,13 @@ static void intake_one(jobs_submission *s)
     spool_release_upload(J.sp, s->reserved);
     s->reserved = 0;
     uint32_t ntiles = (uint32_t)(exrio_tiles_x(&m->info) * exrio_tiles_y(&m->info));
-    if (jobs_disk_room(spool_tiles_worst(ntiles, exrio_worst_bytes(&m->info)),
-                       err, sizeof err) < 0) {
+    uint64_t image = spool_tiles_worst(ntiles, exrio_worst_bytes(&m->info));
+    if (user_spool_check(m, image, err, sizeof err) < 0) {
+        rt_scene_free(built);
+        reject(s, PROTO_E_LIMIT, err);
+        return;
+    }
+    if (jobs_disk_room(image, err, sizeof err) < 0) {
         rt_scene_free(built);
         reject(s, PROTO_E_BUSY, err);
         return;
@@ -340,7 +389,7 @@ static void intake_one(jobs_submission *s)
     job_insert(j);
     /* keep the built scene only for a job that a worker takes now; the
      * others build theirs when their turn comes (memory for queued jobs) */
-    if (runs_now && sched_ahead(j->m.priority, j->m.id) < (uint32_t)J.nworkers &&
+    if (runs_now && sched_ahead(j->m.owner, j->m.priority, j->m.id) < (uint32_t)J.nworkers &&
         !J.draining && sched_mem_used(NULL) + sched_scene_mem(j) <= J.cfg.scene_memory &&
         sched_give_scene(j, built) == 0)
         built = NULL;

@@ -19,6 +19,7 @@
 #include "daemon/ident.h"
 #include "daemon/jobs_int.h"
 #include "daemon/log.h"
+#include "daemon/quota.h"
 #include "exrio/exrio.h"
 #include "render/render.h"
 
@@ -122,6 +123,7 @@ void job_insert(job *j)
     *p = j;
     j->listed = 1;
     j->refs++;
+    sched_attach(j);
 }
 
 static void job_free(job *j)
@@ -391,8 +393,11 @@ int jobs_may_queue(const char *owner, proto_err *err)
             all++;
             mine += !strcmp(j->m.owner, owner);
         }
-    int max_all = J.cfg.max_jobs, max_mine = J.cfg.max_jobs_per_owner;
+    int max_all = J.cfg.max_jobs;
     pthread_mutex_unlock(&J.lock);
+    quota q;
+    quota_get(owner, &q);
+    int max_mine = q.max_jobs;
     if ((int)all >= max_all) {
         proto_err_set(err, PROTO_E_BUSY, "the queue is full (%d jobs queued or "
                       "running)", max_all);
@@ -400,7 +405,7 @@ int jobs_may_queue(const char *owner, proto_err *err)
     }
     if ((int)mine >= max_mine) {
         proto_err_set(err, PROTO_E_LIMIT, "%s already has %u job%s queued or "
-                      "running, and %d is the limit (max_jobs_per_owner)", owner,
+                      "running, and %d is the limit (max_jobs_per_user)", owner,
                       mine, mine == 1 ? "" : "s", max_mine);
         return -1;
     }
@@ -415,6 +420,7 @@ int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, int urgent_fd,
     int n = 0;
     J.sp = sp;
     J.cfg = *cfg;
+    sched_configure(cfg->fairshare_half_life_s);
     J.wake_fd = wake_fd;
     J.urgent_fd = urgent_fd;
     J.stopping = 0;
@@ -483,8 +489,10 @@ void jobs_stop(void)
         job *j = J.head;
         J.head = j->next;
         j->listed = 0;
+        j->user = NULL;         /* the records go next */
         job_unref(j);
     }
+    sched_reset();
     for (int i = 0; i < J.intake_len; i++) {
         jobs_submission *s = J.intake[(J.intake_head + i) % J.intake_cap];
         unlink(s->upload_path);
@@ -506,7 +514,7 @@ void jobs_reconfigure(const jobs_config *cfg)
 {
     pthread_mutex_lock(&J.lock);
     J.cfg.max_jobs = cfg->max_jobs;
-    J.cfg.max_jobs_per_owner = cfg->max_jobs_per_owner;
+    sched_configure(cfg->fairshare_half_life_s);
     J.cfg.retention_s = cfg->retention_s;
     pthread_mutex_unlock(&J.lock);
 }

@@ -72,9 +72,8 @@ typedef struct jobs_event {
 typedef struct jobs_config {
     int workers;                /* render threads */
     int max_jobs;               /* queued + running */
-    int max_jobs_per_owner;
     int retention_s;
-    int64_t max_job_samples;    /* width x height x spp */
+    int fairshare_half_life_s;  /* docs/SCHEDULING.md */
     uint64_t max_job_output;    /* bytes of the worst-case image */
     int max_job_time_s;         /* rendering, 0: no limit */
     uint64_t spool_min_free;    /* bytes the spool's disk keeps free */

@@ -49,6 +49,8 @@ struct job {
     int blocked;                /* BLOCKED: BLOCK_DISK or BLOCK_MEMORY */
     atomic_int abort;           /* cancelled or stopping: drop tiles now */
     pthread_mutex_t meta_lock;  /* orders meta.json writes */
+    struct sched_user *user;    /* its owner's fair-share record (sched.c);
+                                 * set when it enters the table */
     struct job *next;           /* table, in id order */
 };
 
@@ -129,9 +131,21 @@ void sched_unblock_memory(void);
  * qpos in one sort (-1 when out of memory). With J.lock. */
 uint32_t sched_queue_pos(const job *q);
 int sched_number_queue(void);
-/* Active jobs that go before a job of this priority and id (a new one:
- * UINT64_MAX). With J.lock. */
-uint32_t sched_ahead(int32_t priority, uint64_t id);
+/* Active jobs that go before a job of owner with this priority and id (a
+ * new one: UINT64_MAX). With J.lock. */
+uint32_t sched_ahead(const char *owner, int32_t priority, uint64_t id);
+/* Fair share (all with J.lock): the half-life of usage; a job's owner
+ * record (when it enters the table); a user's usage from before the start
+ * (the accounting database); a tile begun, and ended after ms of work
+ * (rendered: charged to its owner); a user's usage now; the records freed
+ * (jobs_stop). */
+void sched_configure(int half_life_s);
+void sched_attach(job *j);
+void sched_seed(const char *user, double usage_ms);
+void sched_tile_begin(job *j);
+void sched_tile_end(job *j, double ms, int rendered);
+double sched_usage(const char *user);
+void sched_reset(void);
 
 /* --- worker.c ---------------------------------------------------------- */
 

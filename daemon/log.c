@@ -10,6 +10,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -88,8 +89,12 @@ void log_action(const char *action, const char *user, uint64_t job,
         snprintf(job_s, sizeof job_s, "%" PRIu64, job);
     if (atomic_load(&cur_level) < LOG_LEVEL_INFO)
         return;
-    /* the journal's own fields; if it cannot take them, the stream */
-    if (use_journal &&
+    /* the journal's own fields; if it cannot take them, the stream (where
+     * journald is not running sd_journal_send drops the entry and says 0,
+     * so the socket is looked for first) */
+    struct stat st;
+    if (use_journal && stat("/run/systemd/journal/socket", &st) == 0 &&
+        S_ISSOCK(st.st_mode) &&
         sd_journal_send("MESSAGE=%s", msg, "PRIORITY=6", "ACTION=%s", action,
                         "USER=%s", user, job ? "JOB=%s" : NULL, job_s, NULL) == 0)
         return;

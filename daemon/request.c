@@ -16,6 +16,7 @@
 #include "daemon/access.h"
 #include "daemon/conn.h"
 #include "daemon/log.h"
+#include "daemon/quota.h"
 #include "daemon/request.h"
 #include "daemon/stream.h"
 #include "daemon/upload.h"
@@ -314,6 +315,23 @@ static void on_hello(conn *c, const proto_msg *m)
     }
     if (!c->is_unix)
         ident_anonymous(&c->who);
+    /* the user's connections, now that the user is known (PROTOCOL.md 5.2) */
+    quota q;
+    quota_get(c->who.user, &q);
+    int mine = 0;
+    for (const conn *o = conn_first(); o; o = o->next)
+        mine += o != c && o->state != C_HANDSHAKE && !strcmp(o->who.user, c->who.user);
+    /* anonymous clients are one owner of jobs, but their connections stay
+     * bounded per address (at accept), not all together */
+    if (c->who.auth != PROTO_OWNER_NONE && mine >= q.max_connections) {
+        char msg[200];
+        snprintf(msg, sizeof msg, "%s already has %d connections open, and %d is "
+                 "the limit (max_connections_per_user); close some or try again "
+                 "later", c->who.user, mine, q.max_connections);
+        conn_send_error(c, m->tag, 0, PROTO_E_BUSY, msg);
+        c->closing = 1;
+        return;
+    }
     proto_msg r = {.type = PROTO_HELLO_OK, .tag = m->tag};
     c->version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
     r.u.hello_ok.version = c->version;

@@ -1,10 +1,12 @@
 /*
  * sched.c -- the order of work (jobs_int.h): which job's tile a free
- * worker takes next, the queue positions shown to users, and the budget of
- * built scenes in memory (scene_memory) with the eviction of idle ones.
+ * worker takes next (fair share across users, docs/SCHEDULING.md), the
+ * queue positions shown to users, and the budget of built scenes in memory
+ * (scene_memory) with the eviction of idle ones.
  * Every function runs with J.lock held unless it says otherwise.
  */
 #include <errno.h>
+#include <math.h>
 #include <inttypes.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -12,6 +14,7 @@
 
 #include "daemon/jobs_int.h"
 #include "daemon/log.h"
+#include "daemon/quota.h"
 #include "exrio/exrio.h"
 #include "render/render.h"
 
@@ -92,6 +95,155 @@ int sched_make_room(job *j, rt_scene **drop, int ndrop, int *ndropped)
     return used + need > J.cfg.scene_memory ? -1 : 0;
 }
 
+/* --- fair share ------------------------------------------------------ */
+
+/*
+ * Every user who has had a job since the start has a record: their usage,
+ * the render time of their tiles (worker milliseconds) decayed with the
+ * half-life fairshare_half_life, seeded at the start from the accounting
+ * database. A user's key is that usage, plus an estimate of the tiles they
+ * have in flight, divided by their weight (fairshare_weight): the free
+ * worker takes a tile of the user with the lowest key. docs/SCHEDULING.md
+ * says why and what it does in practice. Records live until jobs_stop.
+ */
+typedef struct sched_user {
+    char name[PROTO_MAX_USER + 1];
+    double usage_ms;            /* decayed to at_s */
+    double at_s;                /* jobs_mono() when usage_ms was true */
+    double tile_ms;             /* recent tile time (moving average) */
+    uint32_t inflight;          /* tiles being rendered */
+    uint32_t running;           /* scratch of sched_pick: jobs with a scene */
+    int weight, max_running;    /* from quota.c, at generation gen */
+    unsigned gen;
+    double key;                 /* scratch: the fair-share key now */
+    struct sched_user *next;
+} sched_user;
+
+static struct {
+    sched_user *users;
+    double half_life_s;
+} F = {.half_life_s = 86400};
+
+void sched_configure(int half_life_s)
+{
+    F.half_life_s = half_life_s > 0 ? half_life_s : 86400;
+}
+
+/* name's record, created at first use; NULL when out of memory. */
+static sched_user *user_of(const char *name)
+{
+    for (sched_user *u = F.users; u; u = u->next)
+        if (!strcmp(u->name, name))
+            return u;
+    sched_user *u = calloc(1, sizeof *u);
+    if (!u)
+        return NULL;
+    snprintf(u->name, sizeof u->name, "%s", name);
+    u->at_s = jobs_mono();
+    u->gen = quota_generation() - 1;
+    u->next = F.users;
+    F.users = u;
+    return u;
+}
+
+/* u's usage decayed to now. */
+static double usage_now(const sched_user *u, double now)
+{
+    return u->usage_ms * exp2(-(now - u->at_s) / F.half_life_s);
+}
+
+void sched_attach(job *j)
+{
+    j->user = user_of(j->m.owner);
+}
+
+void sched_seed(const char *name, double usage_ms)
+{
+    sched_user *u = user_of(name);
+    if (u)
+        u->usage_ms += usage_ms;
+}
+
+void sched_tile_begin(job *j)
+{
+    if (j->user)
+        j->user->inflight++;
+}
+
+void sched_tile_end(job *j, double ms, int rendered)
+{
+    sched_user *u = j->user;
+    if (!u)
+        return;
+    u->inflight--;
+    if (!rendered)
+        return;
+    double now = jobs_mono();
+    u->usage_ms = usage_now(u, now) + ms;
+    u->at_s = now;
+    u->tile_ms = u->tile_ms > 0 ? 0.8 * u->tile_ms + 0.2 * ms : ms;
+}
+
+double sched_usage(const char *name)
+{
+    for (sched_user *u = F.users; u; u = u->next)
+        if (!strcmp(u->name, name))
+            return usage_now(u, jobs_mono());
+    return 0;
+}
+
+void sched_reset(void)
+{
+    while (F.users) {
+        sched_user *u = F.users;
+        F.users = u->next;
+        free(u);
+    }
+}
+
+/* Every user's key now, and their weights refreshed after a reload. */
+static void compute_keys(void)
+{
+    double now = jobs_mono();
+    unsigned gen = quota_generation();
+    for (sched_user *u = F.users; u; u = u->next) {
+        if (u->gen != gen) {
+            quota q;
+            quota_get(u->name, &q);
+            u->weight = q.weight > 0 ? q.weight : 1;
+            u->max_running = q.max_running;
+            u->gen = gen;
+        }
+        u->key = (usage_now(u, now) + u->inflight * u->tile_ms) / u->weight;
+    }
+}
+
+static double key_of(const job *j)
+{
+    return j->user ? j->user->key : 0;
+}
+
+/* Whether a goes before b in the run order: jobs an admin raised above
+ * the users' range first (by priority), then the user with the lowest
+ * fair-share key, then within a user by priority, then submission order.
+ * The keys must be fresh (compute_keys). */
+static int goes_before(const job *a, const job *b)
+{
+    int ra = a->m.priority > PROTO_MAX_PRIORITY, rb = b->m.priority > PROTO_MAX_PRIORITY;
+    if (ra != rb)
+        return ra;
+    if (ra && a->m.priority != b->m.priority)
+        return a->m.priority > b->m.priority;
+    if (!ra && a->user != b->user) {
+        double ka = key_of(a), kb = key_of(b);
+        if (ka != kb)
+            return ka < kb;
+    }
+    if (a->m.priority != b->m.priority)
+        return a->m.priority > b->m.priority;
+    return a->m.id < b->m.id;
+}
+
 /* Best runnable job and what to do on it; called with J.lock held. */
 enum work_kind sched_pick(job **out, uint32_t *tile)
 {
@@ -99,22 +251,29 @@ enum work_kind sched_pick(job **out, uint32_t *tile)
     enum work_kind kind = WORK_NONE;
     uint32_t best_tile = 0;
 
-    if (J.paused) {
-        *out = NULL;
-        *tile = 0;
+    *out = NULL;
+    *tile = 0;
+    if (J.paused)
         return WORK_NONE;
-    }
+    compute_keys();
+    for (sched_user *u = F.users; u; u = u->next)
+        u->running = 0;
+    for (job *j = J.head; j; j = j->next)
+        if (j->user && job_active(j) && (j->scene || j->loading))
+            j->user->running++;
     for (job *j = J.head; j; j = j->next) {
         if (!job_active(j) || j->m.state == PROTO_JOB_BLOCKED)
             continue;
         if (J.draining && j->m.state == PROTO_JOB_QUEUED && !j->scene)
             continue;   /* draining: nothing new starts */
-        if (best && (j->m.priority < best->m.priority ||
-                     (j->m.priority == best->m.priority && j->m.id > best->m.id)))
+        if (best && !goes_before(j, best))
             continue;
         if (!j->scene) {
             if (j->loading)
                 continue;
+            if (j->user && j->user->max_running > 0 &&
+                j->user->running >= (uint32_t)j->user->max_running)
+                continue;   /* the user's running jobs are at their limit */
             best = j;
             kind = WORK_LOAD;
             continue;
@@ -163,11 +322,10 @@ uint32_t sched_queue_pos(const job *q)
 {
     if (q->m.state != PROTO_JOB_QUEUED)
         return 0;
+    compute_keys();
     uint32_t pos = 1;
     for (job *j = J.head; j; j = j->next)
-        if (j != q && j->m.state == PROTO_JOB_QUEUED &&
-            (j->m.priority > q->m.priority ||
-             (j->m.priority == q->m.priority && j->m.id < q->m.id)))
+        if (j != q && j->m.state == PROTO_JOB_QUEUED && goes_before(j, q))
             pos++;
     return pos;
 }
@@ -176,9 +334,7 @@ uint32_t sched_queue_pos(const job *q)
 static int queue_cmp(const void *a, const void *b)
 {
     const job *x = *(job *const *)a, *y = *(job *const *)b;
-    if (x->m.priority != y->m.priority)
-        return x->m.priority > y->m.priority ? -1 : 1;
-    return x->m.id < y->m.id ? -1 : x->m.id > y->m.id;
+    return goes_before(x, y) ? -1 : goes_before(y, x) ? 1 : 0;
 }
 
 /* Sets every job's qpos to its queue_pos in one sort, not one scan of the
@@ -192,6 +348,7 @@ int sched_number_queue(void)
     job **q = malloc((n ? n : 1) * sizeof *q);
     if (!q)
         return -1;
+    compute_keys();
     for (job *j = J.head; j; j = j->next) {
         j->qpos = 0;
         if (j->m.state == PROTO_JOB_QUEUED)
@@ -204,15 +361,19 @@ int sched_number_queue(void)
     return 0;
 }
 
-/* Active jobs that go before a job of this priority and id; J.lock held.
- * A new job has the highest id so far: pass UINT64_MAX. */
-uint32_t sched_ahead(int32_t priority, uint64_t id)
+/* Active jobs that go before a job of owner with this priority and id;
+ * J.lock held. A new job has the highest id so far: pass UINT64_MAX. */
+uint32_t sched_ahead(const char *owner, int32_t priority, uint64_t id)
 {
+    job probe;
+    memset(&probe, 0, sizeof probe);
+    probe.m.priority = priority;
+    probe.m.id = id;
+    probe.user = user_of(owner);
+    compute_keys();
     uint32_t ahead = 0;
     for (job *q = J.head; q; q = q->next)
-        if (job_active(q) && q->m.id != id &&
-            (q->m.priority > priority ||
-             (q->m.priority == priority && q->m.id < id)))
+        if (job_active(q) && q->m.id != id && goes_before(q, &probe))
             ahead++;
     return ahead;
 }

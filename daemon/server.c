@@ -39,6 +39,7 @@
 #include "daemon/access.h"
 #include "daemon/conn.h"
 #include "daemon/ident.h"
+#include "daemon/quota.h"
 #include "daemon/request.h"
 #include "daemon/stream.h"
 #include "daemon/upload.h"
@@ -214,7 +215,9 @@ static const char *refusal(const char *owner)
     if (n >= max)
         return "too many connections; try again later";
     int mine = conn_count_owner(owner);
-    if (mine >= S.cfg.max_connections_per_owner)
+    quota q;        /* a TCP address's: the top-level value */
+    quota_get(owner, &q);
+    if (mine >= q.max_connections)
         return "too many connections from you; close some or try again later";
     if (n >= max - reserve &&
         (mine >= PROTO_RESERVE_PER_OWNER || !jobs_owner_has_job(owner)))
@@ -412,9 +415,8 @@ static jobs_config jobs_cfg_of(const config *c)
     if (jc.workers < 1)
         jc.workers = 1;
     jc.max_jobs = c->max_jobs;
-    jc.max_jobs_per_owner = c->max_jobs_per_owner;
     jc.retention_s = c->retention;
-    jc.max_job_samples = c->max_job_samples;
+    jc.fairshare_half_life_s = c->fairshare_half_life;
     jc.max_job_output = (uint64_t)c->max_job_output_mib << 20;
     jc.max_job_time_s = c->max_job_time;
     jc.spool_min_free = (uint64_t)c->spool_min_free_mib << 20;
@@ -454,6 +456,7 @@ static void do_reload(void)
     snprintf(n.spool, sizeof n.spool, "%s", S.cfg.spool);
     n.threads = S.cfg.threads;
     S.cfg = n;
+    quota_configure(&n);
     request_configure(n.tile);
     access_configure(n.job_visibility);
     ident_configure(n.admin_group);     /* for connections from now on */
@@ -529,6 +532,7 @@ int server_run(const config *cfg, server_reload_fn reload)
         fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
     conn_setup(S.ep);
     conn_configure(cfg->output_budget_mib);
+    quota_configure(cfg);
     request_configure(cfg->tile);
     access_configure(cfg->job_visibility);
     ident_configure(cfg->admin_group);

@@ -218,9 +218,11 @@ void *worker_main(void *arg)
         int started = worker_begin_run(j);
         j->inflight[t] = 1;
         j->ninflight++;
+        sched_tile_begin(j);
         rt_scene *scene = j->scene;
         exrio_info info = j->m.info;
         pthread_mutex_unlock(&J.lock);
+        double t0 = jobs_mono();
         if (started)
             job_save_meta(j);
 
@@ -265,9 +267,11 @@ void *worker_main(void *arg)
             rc = spool_tiles_append(j->tiles, t, rays, chunk, (uint32_t)clen,
                                     err, sizeof err);
 
+        double tile_ms = (jobs_mono() - t0) * 1000.0;
         pthread_mutex_lock(&J.lock);
         j->inflight[t] = 0;
         j->ninflight--;
+        sched_tile_end(j, tile_ms, rc == 0 && keep);
         J.busy--;
         int save = 0, done = 0;
         if (rc == SPOOL_FULL && job_active(j)) {

@@ -161,9 +161,15 @@
  * a client watches a few jobs, not the whole queue. */
 #define PROTO_MAX_STREAMS       8
 
-/* Jobs queued or running per owner (Unix uid, or the TCP peer address until
- * authentication exists): one user cannot starve the others. */
+/* Jobs queued, running or blocked per user (config max_jobs_per_user, and
+ * per user in [user NAME]): one user cannot fill the queue for the others
+ * (fair share orders what is in it). */
 #define PROTO_MAX_JOBS_PER_OWNER 64
+
+/* One user's share of the spool, uploads and images together (config
+ * max_spool_per_user, MiB): 20 GiB holds ten of the largest images a job
+ * may make by default (max_job_output) with their scenes. */
+#define PROTO_MAX_SPOOL_PER_USER_MIB 20480
 
 /* One job's work (config max_job_samples, max_job_output, max_job_time):
  * the format allows 16384 x 16384 at 4096 spp (10^12 samples, days of

@@ -1597,7 +1597,7 @@ def never_reading_client(ctx):
 
 @case
 def owner_connection_cap(ctx):
-    # One owner (this peer's address) may hold max_connections_per_owner
+    # One owner (this peer's address) may hold max_connections_per_user
     # connections (32 by default, PROTOCOL.md 10); the next one is refused
     # with a fatal BUSY before a byte is read, and closing them frees the
     # places again.
@@ -1673,7 +1673,7 @@ def main():
                                                     'fig3.json'))
     ap.add_argument('--max-rss-mb', type=int, default=500)
     ap.add_argument('--per-owner', type=int, default=32,
-                    help='the daemon\'s max_connections_per_owner')
+                    help='the daemon\'s max_connections_per_user')
     ap.add_argument('--only', help='comma-separated case names')
     ap.add_argument('--list', action='store_true')
     ap.add_argument('-v', '--verbose', action='store_true')

@@ -13,7 +13,7 @@ gone. It prints "bounds.py NAME: ok (...)" or "FAIL: ..." and exits 0 or 1.
     intake     four 62 MB scenes of 30M inline numbers at once
     reserve    strangers fill the connection table; a job's owner still
                gets in (needs a daemon with max_connections 8,
-               max_connections_per_owner 4, connection_reserve 2)
+               max_connections_per_user 4, connection_reserve 2)
 """
 import argparse
 import json

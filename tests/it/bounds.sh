@@ -78,7 +78,7 @@ unset D_SPOOL
 # --- connections: the per-owner cap and the reserve for owners of jobs -----
 cat >"$T_TMP/reserve.conf" <<EOF
 max_connections = 8
-max_connections_per_owner = 4
+max_connections_per_user = 4
 connection_reserve = 2
 EOF
 D_SPOOL=$T_TMP/spool-reserve
@@ -242,7 +242,7 @@ fi
 # many readers of one job from one address: the stream memory is the point
 cat >"$T_TMP/mem.conf" <<EOF
 max_connections = 400
-max_connections_per_owner = 300
+max_connections_per_user = 300
 EOF
 start_daemon --config "$T_TMP/mem.conf" || { fail "daemon start"; finish bounds; exit 1; }
 TESSERA_SERVER=$D_ADDR; export TESSERA_SERVER

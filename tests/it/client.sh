@@ -377,7 +377,7 @@ check "the resubmitted image equals the one-shot" \
 # the helper goes and the same command goes through.
 stop_daemon
 D_SPOOL=$T_TMP/spool-busy
-start_daemon --max-connections 2 --connection-reserve 0 --max-jobs-per-owner 1 || exit 1
+start_daemon --max-connections 2 --connection-reserve 0 --max-jobs-per-user 1 || exit 1
 cat >"$T_TMP/holder.py" <<'PY'
 import sys, threading
 sys.dont_write_bytecode = True
@@ -422,13 +422,13 @@ check_fails "--no-wait-busy: the same" 69 'server is busy: too many connections'
 check "... without waiting" sh -c "! grep -q 'waiting' '$T_TMP/err'"
 free_conns
 
-# max_jobs_per_owner 1, one job held queued: the next submit is refused with
+# max_jobs_per_user 1, one job held queued: the next submit is refused with
 # LIMIT, at once and for good, whatever --wait-busy says
 check "the queue is held" hold_queue
 lim=$("$TESSERA" submit --detach scenes/tiny.json 2>/dev/null)
 check "one job queued ($lim)" sh -c "'$TESSERA' --json status '$lim' | grep -q '\"state\":\"queued\"'"
 check_fails "the owner's second job: LIMIT, exit 69" 69 \
-    'already has 1 job queued or running, and 1 is the limit \(max_jobs_per_owner\) \(LIMIT\)' \
+    'already has 1 job queued or running, and 1 is the limit \(max_jobs_per_user\) \(LIMIT\)' \
     "$TESSERA" -v --wait-busy=60 submit scenes/tiny.json -o "$T_TMP/lim.exr"
 check "... not retried" sh -c "! grep -Eq 'waiting|asking again' '$T_TMP/err'"
 check "... and no file" sh -c "! ls '$T_TMP'/lim.exr* 2>/dev/null"

@@ -128,7 +128,7 @@ fi
 N=$T_TMP/notify.sock
 NL=$T_TMP/notify.log
 CONF=$T_TMP/tesserad.conf
-printf 'threads = 1\nmax_jobs_per_owner = 64\n' >"$CONF"
+printf 'threads = 1\nmax_jobs_per_user = 64\n' >"$CONF"
 start_harness "$N" "$NL" --probe "$T_TMP/tesserad.sock"
 NOTIFY_SOCKET=$N WATCHDOG_USEC=400000 start_daemon --config "$CONF" || exit 1
 check "READY=1 arrives" wait_for grep -q '^[0-9.]* READY=1$' "$NL"
@@ -155,8 +155,8 @@ hold_queue
 BJ=$(sed -n 's/.*"job": *\([0-9]*\).*/\1/p' "$T_TMP/b.json" | head -n 1)
 check "a second job of the same owner is accepted (limit 64)" [ -n "$BJ" ]
 
-# reload: max_jobs_per_owner 64 -> 1
-printf 'threads = 1\nmax_jobs_per_owner = 1\n' >"$CONF"
+# reload: max_jobs_per_user 64 -> 1
+printf 'threads = 1\nmax_jobs_per_user = 1\n' >"$CONF"
 r0=$(count "$NL" ' READY=1$')
 kill -HUP "$D_PID"
 check "RELOADING=1 .. READY=1 around the reload" wait_for sh -c \
@@ -170,22 +170,22 @@ check_fails "after the reload the owner's limit is 1: LIMIT, exit 69" 69 \
 check "the reload is logged" grep -q 'configuration reloaded' "$D_LOG"
 
 # a broken config: refused, the running one stays, the reason is told
-printf 'threads = 1\nmax_jobs_per_owner = lots\n' >"$CONF"
+printf 'threads = 1\nmax_jobs_per_user = lots\n' >"$CONF"
 r1=$(count "$NL" ' READY=1$')
 kill -HUP "$D_PID"
 check "a failed reload still ends with READY=1" wait_for sh -c \
     "[ \$(grep -c ' READY=1\$' '$NL') -gt $r1 ]"
 check "the log says why the reload failed" grep -Eq \
-    'reload failed, keeping the running configuration: .*tesserad.conf:2: max_jobs_per_owner' \
+    'reload failed, keeping the running configuration: .*tesserad.conf:2: max_jobs_per_user' \
     "$D_LOG"
 check "STATUS says the reload failed" grep -Eq \
-    'STATUS=.*; last reload failed: .*tesserad.conf:2: max_jobs_per_owner' "$NL"
+    'STATUS=.*; last reload failed: .*tesserad.conf:2: max_jobs_per_user' "$NL"
 check "the daemon is still up" kill -0 "$D_PID"
 check_fails "the old limit (1) is kept" 69 "and 1 is the limit" \
     "$TESSERA" submit scenes/fig3.json --width 96 --height 48 -o "$T_TMP/d.exr"
 
 # fixed again: the note goes, the limit is 64 once more
-printf 'threads = 1\nmax_jobs_per_owner = 64\n' >"$CONF"
+printf 'threads = 1\nmax_jobs_per_user = 64\n' >"$CONF"
 r2=$(count "$NL" ' READY=1$')
 kill -HUP "$D_PID"
 wait_for sh -c "[ \$(grep -c ' READY=1\$' '$NL') -gt $r2 ]"
