@@ -53,6 +53,8 @@ TARGETS = {
     'encode_share': 0.05,       # RLE encode / worker time
     'ping_streaming_s': 0.002,  # PING round trip beside a 4M-tile stream
     'attack_rss_kb': 32 * 1024,  # RSS after an attack - before it
+    'share_first_tile_s': 0.100,  # B's accepted -> first tile, A flooding
+    'share_completion': 2.0,    # B's completion under the flood / idle
 }
 
 
@@ -507,6 +509,76 @@ class Bench:
             self.failures.append('burst: %r' % e)
         return res
 
+    def fairshare(self):
+        """User B's job alone on an idle host, then beside user A's flood
+        of 20 jobs of spheres.json at 1920x1080, 4 spp (tiles of tens of
+        ms): B's accepted -> first tile and accepted -> end. A is the Unix
+        socket's user, B an anonymous TCP client: two owners."""
+        sph = os.path.join(ROOT, 'scenes', 'spheres.json')
+        d = tempfile.mkdtemp(prefix='share.', dir=self.tmp)
+        p, addr, sock = self.start_tesserad(d, extra=['--retention', '60'])
+        res = {}
+        bw, bh, bspp = 640, 360, 4
+        runs = 2 if self.quick else 5
+        try:
+            if not addr:
+                self.failures.append('fairshare: tesserad did not start')
+                return
+            self.log('fairshare: B alone, spheres %dx%d %d spp x %d'
+                     % (bw, bh, bspp, runs))
+            idle = [bclient.submit(addr, sph, bw, bh, bspp)
+                    for _ in range(runs)]
+            flood = 4 if self.quick else 20
+            self.log('fairshare: A floods %d jobs of spheres 1920x1080 4 spp'
+                     % flood)
+            for _ in range(flood):
+                _, _, rc, out = self.spawn(
+                    [self.tessera, '--server', sock, 'submit', sph,
+                     '--detach', '--spp', '4', '--label', 'flood'],
+                    logname='share.flood')
+                if rc != 0:
+                    self.failures.append('fairshare: flood submit: %s' % out)
+                    return
+            # A has flooded for a while before B comes: two of its jobs are
+            # done, so its usage is a flood's (more than B's runs will add),
+            # as on a host where A has been rendering all day
+            want = 1 if self.quick else 2
+            for _ in range(2400):
+                _, _, rc, out = self.spawn(
+                    [self.tessera, '--server', sock, '--json', 'list',
+                     '--state', 'done', '--mine'], logname='share.list')
+                if rc == 0 and out.count('"job"') >= want:
+                    break
+                time.sleep(0.05)
+            self.log('fairshare: B beside the flood x %d' % runs)
+            busy = [bclient.submit(addr, sph, bw, bh, bspp)
+                    for _ in range(runs)]
+            _, _, _, out = self.spawn(
+                [self.tessera, '--server', sock, '--json', 'list', '--state',
+                 'active'], logname='share.list')
+            left = out.count('"job"')
+            self.spawn([self.tessera, '--server', sock, '-q', 'cancel',
+                        '--mine'], logname='share.cancel')
+
+            def tl(rs, a, b):
+                return stats_of([r[b] - r[a] for r in rs])
+            res = dict(
+                scene_b='spheres.json %dx%d, %d spp' % (bw, bh, bspp),
+                flood='%d jobs of spheres.json 1920x1080, 4 spp' % flood,
+                flood_left=left, runs=runs,
+                idle_first_tile=tl(idle, 'accepted', 'first_tile'),
+                idle_end=tl(idle, 'accepted', 'end'),
+                busy_first_tile=tl(busy, 'accepted', 'first_tile'),
+                busy_end=tl(busy, 'accepted', 'end'))
+            res['completion_ratio'] = (res['busy_end']['median'] /
+                                       res['idle_end']['median'])
+        except Exception as e:
+            self.failures.append('fairshare: %r' % e)
+        finally:
+            stop_tesserad(p)
+            self.res['fairshare'] = res
+            shutil.rmtree(os.path.join(d, 'spool'), ignore_errors=True)
+
     def bounds(self):
         """What the resource bounds cost and hold: a PING's round trip
         while a 4M-tile job streams (queued, so the stream has nothing to
@@ -710,6 +782,15 @@ class Bench:
                      'attack (worst)', max(back) if back else None,
                      lambda v: v <= TARGETS['attack_rss_kb'],
                      lambda v: '%+.1f MiB' % (v / 1024)))
+        fs = self.res.get('fairshare', {})
+        rows.append(('fair share: user B\'s first tile within 100 ms of '
+                     'accepted beside user A\'s flood of 20 jobs (median)',
+                     fs.get('busy_first_tile', {}).get('median'),
+                     lambda v: v <= TARGETS['share_first_tile_s'],
+                     lambda v: '%.0f ms' % (1000 * v)))
+        rows.append(('fair share: B\'s job completes within 2x its time on '
+                     'an idle host (medians)', fs.get('completion_ratio'),
+                     lambda v: v <= TARGETS['share_completion'], x))
         for name, v, ok, fmt in rows:
             self.res['targets'].append(dict(
                 target=name, value=v, met=None if v is None else ok(v),
@@ -752,6 +833,7 @@ class Bench:
         self.run_probe()
         self.scaling()
         self.daemon()
+        self.fairshare()
         self.bounds()
         self.compression()
         self.isas()
@@ -1080,6 +1162,28 @@ def report(res):
             L.append('Daemon peak RSS over all of this: %s MiB.'
                      % mib(d['daemon_peak_rss_kb']))
             L.append('')
+
+    fs = res.get('fairshare')
+    if fs and fs.get('idle_end'):
+        L.append('### Fair share: user B beside user A\'s flood')
+        L.append('')
+        L.append('B submits %s over TCP (anonymous); A has queued %s over '
+                 'the Unix socket, two of them are done (A\'s usage is a '
+                 'flood\'s), and %d are still active at the end. Medians of %d jobs of B, ms (min–max):'
+                 % (fs['scene_b'], fs['flood'], fs['flood_left'], fs['runs']))
+        L.append('')
+        head(L, 'B\'s host', 'accepted → first tile', 'accepted → end')
+
+        def mm(r):
+            return '%.1f (%.1f–%.1f)' % (1000 * r['median'], 1000 * r['min'],
+                                         1000 * r['max'])
+        L.append(row('idle', mm(fs['idle_first_tile']), mm(fs['idle_end'])))
+        L.append(row('beside the flood', mm(fs['busy_first_tile']),
+                     mm(fs['busy_end'])))
+        L.append('')
+        L.append('B\'s completion beside the flood is %.2f× its idle time '
+                 '(docs/SCHEDULING.md says why).' % fs['completion_ratio'])
+        L.append('')
 
     bd = res.get('bounds')
     if bd:
