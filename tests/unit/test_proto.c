@@ -1278,6 +1278,213 @@ TEST(spec_list_reply)
     free(copy);
 }
 
+/* 7.2, version 4: the identity after the software string. */
+TEST(spec_hello_ok_v4)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x41, 0x00, 0x00, 0x00,     /* HELLO_OK */
+        0x23, 0x00, 0x00, 0x00, 0x01, 0x00, 0x00, 0x00, /* len 35, tag 1 */
+        0x04, 0x00,                                     /* version 4 */
+        0x0e, 0x00, 't', 'e', 's', 's', 'e', 'r', 'a', 'd', ' ',
+        '0', '.', '1', '.', '0',                        /* software */
+        0x05, 0x00, 'a', 'l', 'i', 'c', 'e',            /* user */
+        0xe9, 0x03, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* uid 1001 */
+        0x01,                                           /* auth: unix */
+        0x00,                                           /* flags: not admin */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_HELLO_OK;
+    m.tag = 1;
+    m.u.hello_ok.version = 4;
+    m.u.hello_ok.software = proto_str_from("tesserad 0.1.0");
+    m.u.hello_ok.user = proto_str_from("alice");
+    m.u.hello_ok.uid = 1001;
+    m.u.hello_ok.auth = PROTO_OWNER_UNIX;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.hello_ok.version == 4 && str_eq(d.u.hello_ok.user, "alice"));
+    CHECK(d.u.hello_ok.uid == 1001 && d.u.hello_ok.auth == PROTO_OWNER_UNIX &&
+          d.u.hello_ok.flags == 0);
+    free(copy);
+    /* a version 3 HELLO_OK has no identity: read by its own version field */
+    static const uint8_t v3[] = {
+        'T', 'S', 'R', 'P', 0x41, 0x00, 0x00, 0x00,
+        0x04, 0x00, 0x00, 0x00, 0x01, 0x00, 0x00, 0x00, /* len 4, tag 1 */
+        0x03, 0x00, 0x00, 0x00,                         /* version 3, "" */
+    };
+    proto_err err;
+    CHECK(decode_copy(v3, sizeof v3, 0, &d, &err, &copy) == 1);
+    CHECK(d.u.hello_ok.version == 3 && d.u.hello_ok.user.len == 0);
+    free(copy);
+}
+
+/* 7.18, version 4: queued and running jobs of bob's, the newest 10. */
+TEST(spec_list_v4)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x08, 0x00, 0x00, 0x00,     /* LIST */
+        0x11, 0x00, 0x00, 0x00, 0x06, 0x00, 0x00, 0x00, /* len 17, tag 6 */
+        0x06, 0x00, 0x00, 0x00,                         /* state_mask 1|2 */
+        0x01, 0x00, 0x00, 0x00,                         /* flags: MINE */
+        0x0a, 0x00, 0x00, 0x00,                         /* limit 10 */
+        0x03, 0x00, 'b', 'o', 'b',                      /* user */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_LIST;
+    m.tag = 6;
+    m.u.list.state_mask = 1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING;
+    m.u.list.flags = PROTO_LIST_MINE;
+    m.u.list.limit = 10;
+    m.u.list.user = proto_str_from("bob");
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.list.flags == PROTO_LIST_MINE && d.u.list.limit == 10 &&
+          str_eq(d.u.list.user, "bob"));
+    free(copy);
+    /* the same bytes at version 3: 13 bytes too many */
+    proto_err err;
+    CHECK(decode_copy(f, sizeof f, 3, &d, &err, &copy) == -1);
+    CHECK(err.code == PROTO_E_BAD_FRAME);
+    free(copy);
+}
+
+/* 7.19, 7.20, version 4: another user's job, withheld, the host paused. */
+TEST(spec_status_reply_v4)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x49, 0x00, 0x00, 0x00,     /* STATUS_REPLY */
+        0x70, 0x00, 0x00, 0x00, 0x03, 0x00, 0x00, 0x00, /* len 112, tag 3 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0xf9, 0xff, 0xff, 0xff,                         /* priority -7 */
+        0x0c, 0x00, 0x00, 0x00,                         /* tiles_done 12 */
+        0xfe, 0x01, 0x00, 0x00,                         /* tiles_total 510 */
+        0x80, 0x07, 0x00, 0x00,                         /* width 1920 */
+        0x38, 0x04, 0x00, 0x00,                         /* height 1080 */
+        0x04, 0x00, 0x00, 0x00,                         /* spp 4 */
+        0x00, 0x00, 0x00, 0x00,                         /* queue_pos 0 */
+        0x14, 0x1a, 0x99, 0xbe, 0x1c, 0x00, 0x00, 0x00, /* rays 123456789012 */
+        0x7b, 0x68, 0xe5, 0xcf, 0x8b, 0x01, 0x00, 0x00, /* submitted_ms */
+        0xe8, 0x6b, 0xe5, 0xcf, 0x8b, 0x01, 0x00, 0x00, /* started_ms */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* finished_ms 0 */
+        0xd7, 0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* elapsed_ms 4567 */
+        0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, /* eta_ms -1 */
+        0x02,                                           /* state RUNNING */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00,             /* label, scene, message: withheld */
+        0x05, 0x00, 'a', 'l', 'i', 'c', 'e',            /* owner */
+        0xe9, 0x03, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* owner_uid 1001 */
+        0x02,                                           /* owner_auth: munge */
+        0x01,                                           /* flags: HIDDEN */
+        0x01, 0x00, 0x00, 0x00,                         /* host: PAUSED */
+    };
+    proto_msg m, d;
+    proto_job_info *j = &m.u.status.job;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_STATUS_REPLY;
+    m.tag = 3;
+    j->job_id = 17;
+    j->priority = -7;
+    j->tiles_done = 12;
+    j->tiles_total = 510;
+    j->width = 1920;
+    j->height = 1080;
+    j->spp = 4;
+    j->rays = 123456789012ull;
+    j->submitted_ms = 1700000000123ll;
+    j->started_ms = 1700000001000ll;
+    j->elapsed_ms = 4567;
+    j->eta_ms = -1;
+    j->state = PROTO_JOB_RUNNING;
+    j->label = j->scene_name = j->message = proto_str_from("");
+    j->owner = proto_str_from("alice");
+    j->owner_uid = 1001;
+    j->owner_auth = PROTO_OWNER_MUNGE;
+    j->flags = PROTO_JOB_HIDDEN;
+    m.u.status.host_flags = PROTO_HOST_PAUSED;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(job_eq(&d.u.status.job, j));
+    CHECK(d.u.status.host_flags == PROTO_HOST_PAUSED);
+    free(copy);
+}
+
+/* 7.22, 7.23: an admin drains the host, and is told how it is. */
+TEST(spec_admin)
+{
+    static const uint8_t a[] = {
+        'T', 'S', 'R', 'P', 0x0b, 0x00, 0x00, 0x00,     /* ADMIN */
+        0x01, 0x00, 0x00, 0x00, 0x09, 0x00, 0x00, 0x00, /* len 1, tag 9 */
+        0x04,                                           /* op DRAIN */
+    };
+    static const uint8_t r[] = {
+        'T', 'S', 'R', 'P', 0x4c, 0x00, 0x00, 0x00,     /* ADMIN_REPLY */
+        0x47, 0x00, 0x00, 0x00, 0x09, 0x00, 0x00, 0x00, /* len 71, tag 9 */
+        0x02, 0x00, 0x00, 0x00,                         /* host: DRAINING */
+        0x08, 0x00, 0x00, 0x00,                         /* workers 8 */
+        0x03, 0x00, 0x00, 0x00,                         /* busy 3 */
+        0x04, 0x00, 0x00, 0x00,                         /* queued 4 */
+        0x02, 0x00, 0x00, 0x00,                         /* running 2 */
+        0x01, 0x00, 0x00, 0x00,                         /* blocked 1 */
+        0x05, 0x00, 0x00, 0x00,                         /* done 5 */
+        0x00, 0x00, 0x00, 0x00,                         /* failed 0 */
+        0x01, 0x00, 0x00, 0x00,                         /* cancelled 1 */
+        0x03, 0x00, 0x00, 0x00,                         /* connections 3 */
+        0x02, 0x00, 0x00, 0x00,                         /* users 2 */
+        0x40, 0xe2, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00, /* uptime 123456 ms */
+        0xe8, 0x03, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* tiles 1000 */
+        0x40, 0x4b, 0x4c, 0x00, 0x00, 0x00, 0x00, 0x00, /* rays 5000000 */
+        0x01, 0x00, 'd',                                /* software */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_ADMIN;
+    m.tag = 9;
+    m.u.admin.op = PROTO_ADMIN_DRAIN;
+    CHECK(spec_frame(&m, a, sizeof a, &d, &copy));
+    CHECK(d.u.admin.op == PROTO_ADMIN_DRAIN);
+    free(copy);
+    proto_err err;
+    CHECK(decode_copy(a, sizeof a, 3, &d, &err, &copy) == -1);   /* not v3's */
+    CHECK(err.code == PROTO_E_UNKNOWN_TYPE);
+    CHECK_STR_CONTAINS(err.msg, "ADMIN is protocol version 4's");
+    free(copy);
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_ADMIN_REPLY;
+    m.tag = 9;
+    proto_admin_reply *h = &m.u.admin_reply;
+    h->host_flags = PROTO_HOST_DRAINING;
+    h->workers = 8;
+    h->busy = 3;
+    h->queued = 4;
+    h->running = 2;
+    h->blocked = 1;
+    h->done = 5;
+    h->cancelled = 1;
+    h->connections = 3;
+    h->users = 2;
+    h->uptime_ms = 123456;
+    h->tiles_rendered = 1000;
+    h->rays = 5000000;
+    h->software = proto_str_from("d");
+    CHECK(spec_frame(&m, r, sizeof r, &d, &copy));
+    CHECK(d.u.admin_reply.busy == 3 && d.u.admin_reply.rays == 5000000 &&
+          d.u.admin_reply.uptime_ms == 123456);
+    free(copy);
+    /* more busy than workers is not a host */
+    h->busy = 9;
+    proto_buf b;
+    proto_buf_init(&b, 0);
+    CHECK(proto_encode(&b, &m, &err) == -1 && err.code == PROTO_E_BAD_REQUEST);
+    proto_buf_free(&b);
+}
+
 /* 7.17: job 17 is cancelled now. */
 TEST(spec_ok)
 {
@@ -2224,6 +2431,10 @@ int main(void)
     RUN(spec_status_reply);
     RUN(spec_list_reply);
     RUN(spec_ok);
+    RUN(spec_hello_ok_v4);
+    RUN(spec_list_v4);
+    RUN(spec_status_reply_v4);
+    RUN(spec_admin);
     RUN(spec_type_table);
     RUN(frame_stream);
     RUN(buf_queue);
