@@ -138,7 +138,7 @@ void *worker_main(void *arg)
     for (;;) {
         job *j;
         uint32_t t;
-        enum work_kind kind;
+        enum work_kind kind = WORK_NONE;
         while (!J.stopping && (kind = sched_pick(&j, &t)) == WORK_NONE)
             pthread_cond_wait(&J.work, &J.lock);
         if (J.stopping)
