@@ -13,7 +13,9 @@ cleanup() {
 }
 trap cleanup EXIT INT TERM
 
-"$B/tesserad" --listen 127.0.0.1:0 --socket "$tmp/tesserad.sock" \
+# the Unix socket only: the zero-setup path for a user on the daemon's
+# host (the jobs are theirs by their uid; no TCP, so no authentication)
+"$B/tesserad" --listen "" --socket "$tmp/tesserad.sock" \
     --spool "$tmp/spool" >"$tmp/out" 2>"$tmp/log" &
 pid=$!
 addr=
@@ -29,7 +31,7 @@ if [ -z "$addr" ]; then
     exit 1
 fi
 echo "demo: tesserad is listening on $addr (spool $tmp/spool)"
-"$B/tessera" --server "$addr" submit scenes/fig3.json -o demo.exr --preview demo.png \
+"$B/tessera" --server "$tmp/tesserad.sock" submit scenes/fig3.json -o demo.exr --preview demo.png \
     --label demo
 kill "$pid"
 wait "$pid" 2>/dev/null || true
