@@ -1118,6 +1118,27 @@ static int job_eq(const proto_job_info *a, const proto_job_info *b)
            a->flags == b->flags;
 }
 
+/* The fixed fields of the job record of the examples of 7.19 and 7.20:
+ * job 17, running, 12 of 510 tiles of 1920x1080 at 4 spp. */
+static void job17(proto_job_info *j)
+{
+    j->job_id = 17;
+    j->priority = -7;
+    j->tiles_done = 12;
+    j->tiles_total = 510;
+    j->width = 1920;
+    j->height = 1080;
+    j->spp = 4;
+    j->queue_pos = 0;
+    j->rays = 123456789012ull;
+    j->submitted_ms = 1700000000123ll;
+    j->started_ms = 1700000001000ll;
+    j->finished_ms = 0;
+    j->elapsed_ms = 4567;
+    j->eta_ms = -1;
+    j->state = PROTO_JOB_RUNNING;
+}
+
 /* 7.19, 7.20: a running job with a UTF-8 label and an unknown eta. */
 TEST(spec_status_reply)
 {
@@ -1152,21 +1173,7 @@ TEST(spec_status_reply)
     m.type = PROTO_STATUS_REPLY;
     m.version = 3;
     m.tag = 3;
-    j->job_id = 17;
-    j->priority = -7;
-    j->tiles_done = 12;
-    j->tiles_total = 510;
-    j->width = 1920;
-    j->height = 1080;
-    j->spp = 4;
-    j->queue_pos = 0;
-    j->rays = 123456789012ull;
-    j->submitted_ms = 1700000000123ll;
-    j->started_ms = 1700000001000ll;
-    j->finished_ms = 0;
-    j->elapsed_ms = 4567;
-    j->eta_ms = -1;
-    j->state = PROTO_JOB_RUNNING;
+    job17(j);
     j->label = proto_str_from("fig 1 \xc3\xa9t\xc3\xa9");
     j->scene_name = proto_str_from("fig1.json");
     j->message = proto_str_from("");
@@ -1387,19 +1394,7 @@ TEST(spec_status_reply_v4)
     memset(&m, 0, sizeof m);
     m.type = PROTO_STATUS_REPLY;
     m.tag = 3;
-    j->job_id = 17;
-    j->priority = -7;
-    j->tiles_done = 12;
-    j->tiles_total = 510;
-    j->width = 1920;
-    j->height = 1080;
-    j->spp = 4;
-    j->rays = 123456789012ull;
-    j->submitted_ms = 1700000000123ll;
-    j->started_ms = 1700000001000ll;
-    j->elapsed_ms = 4567;
-    j->eta_ms = -1;
-    j->state = PROTO_JOB_RUNNING;
+    job17(j);
     j->label = j->scene_name = j->message = proto_str_from("");
     j->owner = proto_str_from("alice");
     j->owner_uid = 1001;
