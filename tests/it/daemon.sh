@@ -94,9 +94,11 @@ done
 check "each of the 20 images is bit-identical to its one-shot render" [ "$bad" -eq 0 ]
 check "list shows the 20 jobs done" sh -c \
     "[ \$('$TESSERA' --json list | grep -c '\"state\":\"done\"') -eq 20 ]"
-check "a finished job keeps its tiles but not its upload" sh -c \
-    "[ -z \"\$(ls '$D_SPOOL'/jobs/*/upload 2>/dev/null)\" ] &&
-     [ \$(ls '$D_SPOOL'/jobs/*/tiles | wc -l) -eq 20 ]"
+# a worker gives a finished job's upload back after its END went out (the
+# client may have its image first): wait for that state, bounded
+check "a finished job keeps its tiles" sh -c "[ \$(ls '$D_SPOOL'/jobs/*/tiles | wc -l) -eq 20 ]"
+check "but not its upload, once the workers have given it back" wait_until 800 sh -c \
+    "[ -z \"\$(ls '$D_SPOOL'/jobs/*/upload 2>/dev/null)\" ]"
 check "a few upload files wait in the spool for reuse, no more" sh -c \
     "n=\$(ls '$D_SPOOL'/tmp | grep -c '^free-'); [ \$n -ge 1 ] && [ \$n -le 4 ]"
 # a second daemon on the same spool (its own socket and port) is refused,

@@ -146,6 +146,8 @@ check "an admin sees alice's labels" [ "$(field "$(as $UC --json status "$A1")" 
 as $UC -q admin resume
 check "resume is logged with who did it" grep -q "resume by $UC \[ACTION=resume USER=$UC\]" "$D_LOG"
 check "bob's job finishes" as $UB -q wait "$bj"
+# the worker logs "done" after the END went out: wait for the line
+check "the log says so" wait_log "job $bj done" 1
 # the order of events in the log, not a clock: bob's end comes before
 # alice's second job ends (her first runs while he waits for nothing)
 check "bob's job ended before alice's second job did" sh -c "
