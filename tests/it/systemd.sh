@@ -236,7 +236,8 @@ check "stdout says where it listens" grep -qx \
 check "the config's socket is not bound" test ! -e "$T_TMP/never.sock"
 # under systemd (JOURNAL_STREAM set) each line carries its syslog level
 check "journal levels: a job's acceptance" grep -Eq '^<6>job 1 accepted: fig3.json' "$SA_LOG"
-check "journal levels: its end, with time and rays" grep -Eq \
+# (the worker logs a job's end after its END went out: waited for)
+check "journal levels: its end, with time and rays" wait_grep \
     '^<6>job 1 done: [0-9.]+ s rendering, [0-9]+ rays$' "$SA_LOG"
 check "READY=1 under socket activation" grep -q ' READY=1$' "$NL2"
 check "no WATCHDOG=1 without WATCHDOG_USEC" [ "$(count "$NL2" 'WATCHDOG')" -eq 0 ]
