@@ -106,6 +106,12 @@
  * a daemon keeping more reports the total and the first 4096. */
 #define PROTO_MAX_LIST_JOBS     4096u
 
+/* Records in one USAGE_REPLY (version 4), users or jobs: 4096 of at most
+ * 158 bytes are 632 KiB, so a reply stays below the 1 MiB soft output
+ * limit of a connection. A longer report is cut there, with a flag
+ * saying so (a narrower window or one user shows the rest). */
+#define PROTO_MAX_USAGE_RECORDS 4096u
+
 /* --- daemon resources ---------------------------------------------- */
 /* PROTO_MAX_CONNECTIONS, PROTO_MAX_CONNECTIONS_PER_OWNER,
  * PROTO_CONNECTION_RESERVE, PROTO_MAX_JOBS_PER_OWNER, PROTO_OUTPUT_BUDGET_MIB
@@ -156,6 +162,14 @@
  * arrives, and all of them together stay far below the descriptor limit
  * the daemon raises itself to. */
 #define PROTO_MAX_PARKED_FDS    1024
+
+/* USAGE requests (version 4) waiting for the accounting thread at once,
+ * per connection and in all: each holds its reply (up to 632 KiB) until the
+ * event loop sends it, and the thread answers one at a time (a few ms to
+ * read a month of rows), so a script cannot queue minutes of work or tens
+ * of MiB of replies; beyond them, BUSY. */
+#define PROTO_MAX_USAGE_QUERIES_PER_CONN 4
+#define PROTO_MAX_USAGE_QUERIES 64
 
 /* Jobs streamed at once on one connection (SUBMIT with streaming, ATTACH):
  * a client watches a few jobs, not the whole queue. */

@@ -43,6 +43,16 @@
 #define LIST_MAX            (12u + STR_SIZE(PROTO_MAX_USER))
 #define ADMIN_REPLY_MAX     (68u + STR_SIZE(PROTO_MAX_SOFTWARE))
 #define TILE_MAX            (16u + BLOB_SIZE(PROTO_MAX_TILE_BYTES))
+#define USAGE_MAX           (24u + STR_SIZE(PROTO_MAX_USER))
+/* USAGE_REPLY: a header, then records of fixed fields and a name each */
+#define USAGE_REPLY_FIXED   20u
+#define USAGE_USER_FIXED    92u
+#define USAGE_JOB_FIXED     82u
+#define USAGE_USER_MIN      (USAGE_USER_FIXED + STR_SIZE(1))
+#define USAGE_JOB_MIN       (USAGE_JOB_FIXED + STR_SIZE(1))
+#define USAGE_USER_MAX      (USAGE_USER_FIXED + STR_SIZE(PROTO_MAX_USER))
+#define USAGE_JOB_MAX       (USAGE_JOB_FIXED + STR_SIZE(PROTO_MAX_USER))
+#define USAGE_REPLY_MAX     (USAGE_REPLY_FIXED + PROTO_MAX_USAGE_RECORDS * USAGE_USER_MAX)
 
 /* Offsets within the upload may not pass the largest possible upload. */
 #define UPLOAD_END_MAX      ((uint64_t)PROTO_MAX_SCENE_BYTES + PROTO_MAX_UPLOAD_BYTES)
@@ -52,6 +62,10 @@ _Static_assert(LIST_REPLY_MAX <= PROTO_MAX_FRAME, "LIST_REPLY must fit a frame")
 _Static_assert(TILE_MAX <= PROTO_MAX_FRAME, "a raw tile must fit a frame");
 _Static_assert(16u + BLOB_SIZE(PROTO_MAX_BITMAP_BYTES) <= 1024u * 1024u,
                "ATTACH must stay near the client frame size");
+_Static_assert(USAGE_JOB_MAX <= USAGE_USER_MAX, "USAGE_REPLY's limit holds "
+               "the larger kind of record");
+_Static_assert(USAGE_REPLY_MAX <= PROTO_OUTPUT_SOFT_BYTES,
+               "a USAGE_REPLY fits below a connection's soft output limit");
 _Static_assert(PROTO_MAX_MESSAGE + 64u <= PROTO_MAX_HANDSHAKE,
                "an ERROR with the longest message fits its limit");
 
@@ -78,6 +92,7 @@ static const struct type_info type_table[] = {
     { PROTO_CANCEL,       1, 0, 8, "CANCEL", 1 },
     { PROTO_SET_PRIORITY, 1, 0, 12, "SET_PRIORITY", 1 },
     { PROTO_ADMIN,        1, 0, 1, "ADMIN", 4 },
+    { PROTO_USAGE,        1, 0, USAGE_MAX, "USAGE", 4 },
     { PROTO_ERROR,        0, 1, PROTO_MAX_HANDSHAKE, "ERROR", 1 },
     { PROTO_HELLO_OK,     0, 1, PROTO_MAX_HANDSHAKE, "HELLO_OK", 1 },
     { PROTO_PONG,         0, 0, 8, "PONG", 1 },
@@ -91,6 +106,7 @@ static const struct type_info type_table[] = {
     { PROTO_LIST_REPLY,   0, 0, LIST_REPLY_MAX, "LIST_REPLY", 1 },
     { PROTO_OK,           0, 0, 9, "OK", 1 },
     { PROTO_ADMIN_REPLY,  0, 0, ADMIN_REPLY_MAX, "ADMIN_REPLY", 4 },
+    { PROTO_USAGE_REPLY,  0, 0, USAGE_REPLY_MAX, "USAGE_REPLY", 4 },
 };
 
 static const struct type_info *type_find(uint16_t type)
@@ -1165,6 +1181,146 @@ static void visit_admin_reply(codec *c, proto_admin_reply *m)
     want_u(c, m->busy, 0, m->workers, "busy");
 }
 
+static void visit_usage(codec *c, proto_usage *m)
+{
+    c_u32(c, &m->flags, "flags");
+    c_i64(c, &m->since_ms, "since");
+    c_i64(c, &m->until_ms, "until");
+    c_u32(c, &m->limit, "limit");
+    c_user(c, &m->user, "user");
+    want_flags(c, m->flags, PROTO_USAGE_JOBS | PROTO_USAGE_ALL, "flags");
+    want_i(c, m->since_ms, 0, INT64_MAX, "since");
+    want_i(c, m->until_ms, 0, INT64_MAX, "until");
+    if (!c->failed && m->since_ms && m->until_ms && m->until_ms <= m->since_ms)
+        fail(c, PROTO_E_BAD_REQUEST, "until: %" PRId64 " is not after since %"
+             PRId64 " (an empty window)", m->until_ms, m->since_ms);
+    want_max(c, m->limit, PROTO_MAX_USAGE_RECORDS, "limit");
+    if (!c->failed && (m->flags & PROTO_USAGE_ALL) && m->user.len)
+        fail(c, PROTO_E_BAD_REQUEST, "user: \"%.*s\" with the ALL flag (one "
+             "or the other)", (int)m->user.len, m->user.ptr);
+}
+
+/* A Unix time of a record: 0 (not yet) or later. */
+static void want_time(codec *c, int64_t v, const char *what)
+{
+    want_i(c, v, 0, INT64_MAX, what);
+}
+
+/* One user's totals; half_life_s is the reply's (0: no decayed usage). */
+static void visit_usage_user(codec *c, proto_usage_user *u, uint32_t half_life_s)
+{
+    c_u32(c, &u->jobs, "jobs");
+    c_u32(c, &u->done, "done");
+    c_u32(c, &u->failed, "failed");
+    c_u32(c, &u->cancelled, "cancelled");
+    c_u64(c, &u->render_ms, "render time");
+    c_u64(c, &u->rays, "rays");
+    c_u64(c, &u->tiles, "tiles");
+    c_u64(c, &u->pixel_samples, "pixel samples");
+    c_u64(c, &u->bytes, "bytes");
+    c_i64(c, &u->first_ms, "first");
+    c_i64(c, &u->last_ms, "last");
+    c_u64(c, &u->decayed_ms, "decayed usage");
+    c_u32(c, &u->share_ppm, "share");
+    c_i64(c, &u->uid, "uid");
+    c_user(c, &u->user, "user");
+    want_u(c, (uint64_t)u->done + u->failed + u->cancelled, 0, u->jobs,
+           "done + failed + cancelled");
+    want_time(c, u->first_ms, "first");
+    want_time(c, u->last_ms, "last");
+    want_u(c, u->share_ppm, 0, 1000000, "share");
+    if (!c->failed && !half_life_s && (u->decayed_ms || u->share_ppm))
+        fail(c, PROTO_E_BAD_REQUEST, "decayed usage or share without a "
+             "half-life (both must be 0)");
+    want_uid(c, u->uid, "uid");
+    want_u(c, u->user.len, 1, PROTO_MAX_USER, "user: length");
+}
+
+static void visit_usage_job(codec *c, proto_usage_job *j)
+{
+    c_u64(c, &j->job_id, "job id");
+    c_i64(c, &j->submitted_ms, "submitted");
+    c_i64(c, &j->started_ms, "started");
+    c_i64(c, &j->ended_ms, "ended");
+    c_u8(c, &j->outcome, "outcome");
+    c_u64(c, &j->render_ms, "render time");
+    c_u64(c, &j->rays, "rays");
+    c_u64(c, &j->tiles, "tiles");
+    c_u64(c, &j->pixel_samples, "pixel samples");
+    c_u64(c, &j->bytes, "bytes");
+    c_i64(c, &j->owner_uid, "owner uid");
+    c_u8(c, &j->owner_auth, "owner auth");
+    c_user(c, &j->owner, "owner");
+    want_job(c, j->job_id);
+    want_time(c, j->submitted_ms, "submitted");
+    want_time(c, j->started_ms, "started");
+    want_time(c, j->ended_ms, "ended");
+    if (!c->failed && j->outcome != 0)
+        want_state(c, j->outcome, PROTO_JOB_DONE, "outcome");
+    want_uid(c, j->owner_uid, "owner uid");
+    want_max(c, j->owner_auth, PROTO_OWNER_AUTH_MAX, "owner auth");
+    want_u(c, j->owner.len, 1, PROTO_MAX_USER, "owner: length");
+}
+
+static int usage_next(const proto_usage_reply *r, size_t *cursor, int jobs,
+                      proto_usage_user *u, proto_usage_job *j);
+
+static void visit_usage_reply(codec *c, proto_usage_reply *m)
+{
+    int jobs;
+    uint32_t i;
+    size_t start, cursor;
+
+    c_u32(c, &m->flags, "flags");
+    c_i64(c, &m->now_ms, "now");
+    c_u32(c, &m->half_life_s, "half-life");
+    c_u32(c, &m->count, "count");
+    want_flags(c, m->flags, PROTO_USAGE_JOBS | PROTO_USAGE_MORE, "flags");
+    want_time(c, m->now_ms, "now");
+    jobs = (m->flags & PROTO_USAGE_JOBS) != 0;
+    want_count(c, m->count, PROTO_MAX_USAGE_RECORDS,
+               jobs ? USAGE_JOB_MIN : USAGE_USER_MIN, "count");
+    if (c->failed)
+        return;
+    if (c->writing && m->count > 0 && !(jobs ? (const void *)m->jobs :
+                                        (const void *)m->users) && !m->records.ptr) {
+        fail(c, PROTO_E_BAD_REQUEST, "%s: NULL with a count", jobs ? "jobs" : "users");
+        return;
+    }
+    start = c->pos;
+    cursor = 0;
+    for (i = 0; i < m->count && !c->failed; i++) {
+        proto_usage_user u;
+        proto_usage_job j;
+
+        snprintf(c->item, sizeof c->item, "%s[%" PRIu32 "].",
+                 jobs ? "jobs" : "users", i);
+        memset(&u, 0, sizeof u);
+        memset(&j, 0, sizeof j);
+        if (c->writing && jobs && m->jobs)
+            j = m->jobs[i];
+        else if (c->writing && !jobs && m->users)
+            u = m->users[i];
+        else if (c->writing && !usage_next(m, &cursor, jobs, &u, &j)) {
+            /* Re-encoding a decoded reply: its records must hold count. */
+            fail(c, PROTO_E_BAD_REQUEST, "records: fewer than count");
+            break;
+        }
+        if (jobs)
+            visit_usage_job(c, &j);
+        else
+            visit_usage_user(c, &u, m->half_life_s);
+    }
+    c->item[0] = '\0';
+    if (!c->writing && !c->failed) {
+        m->users = NULL;
+        m->jobs = NULL;
+        m->version = c->version;
+        m->records.ptr = c->in + start;
+        m->records.len = (uint32_t)(c->pos - start);
+    }
+}
+
 /* Walks the payload of m->type in either direction. */
 static void visit(codec *c, proto_msg *m)
 {
@@ -1193,6 +1349,8 @@ static void visit(codec *c, proto_msg *m)
     case PROTO_OK:              visit_ok(c, &m->u.ok); break;
     case PROTO_ADMIN:           visit_admin(c, &m->u.admin); break;
     case PROTO_ADMIN_REPLY:     visit_admin_reply(c, &m->u.admin_reply); break;
+    case PROTO_USAGE:           visit_usage(c, &m->u.usage); break;
+    case PROTO_USAGE_REPLY:     visit_usage_reply(c, &m->u.usage_reply); break;
     default:
         fail(c, PROTO_E_UNKNOWN_TYPE, "unknown message type 0x%04x", m->type);
         break;
@@ -1306,6 +1464,49 @@ int proto_list_job(const proto_list_reply *r, size_t *cursor,
         return 0;
     *cursor = c.pos;
     return 1;
+}
+
+/* The next record of a decoded USAGE_REPLY of the kind jobs says, into u
+ * or j: 1, or 0 at the end (or when the reply holds the other kind). */
+static int usage_next(const proto_usage_reply *r, size_t *cursor, int jobs,
+                      proto_usage_user *u, proto_usage_job *j)
+{
+    codec c;
+
+    if (!r->records.ptr || *cursor >= r->records.len ||
+        jobs != ((r->flags & PROTO_USAGE_JOBS) != 0))
+        return 0;
+    memset(&c, 0, sizeof c);
+    c.in = r->records.ptr;
+    c.in_len = r->records.len;
+    c.pos = *cursor;
+    c.version = r->version ? r->version : PROTO_VERSION;
+    c.msg_name = "USAGE_REPLY";
+    if (jobs) {
+        memset(j, 0, sizeof *j);
+        visit_usage_job(&c, j);
+    } else {
+        memset(u, 0, sizeof *u);
+        visit_usage_user(&c, u, r->half_life_s);
+    }
+    if (c.failed)
+        return 0;
+    *cursor = c.pos;
+    return 1;
+}
+
+int proto_usage_next_user(const proto_usage_reply *r, size_t *cursor,
+                          proto_usage_user *out)
+{
+    proto_usage_job unused;
+    return usage_next(r, cursor, 0, out, &unused);
+}
+
+int proto_usage_next_job(const proto_usage_reply *r, size_t *cursor,
+                         proto_usage_job *out)
+{
+    proto_usage_user unused;
+    return usage_next(r, cursor, 1, &unused, out);
 }
 
 int proto_encode(proto_buf *b, const proto_msg *m, proto_err *err)

@@ -177,6 +177,13 @@ enum proto_admin_op {
 };
 #define PROTO_ADMIN_OP_MAX 5
 
+/* USAGE.flags and USAGE_REPLY.flags, version 4. */
+#define PROTO_USAGE_JOBS        0x1u    /* both: per-job rows (like sacct),
+                                         * not per-user totals (sreport) */
+#define PROTO_USAGE_ALL         0x2u    /* USAGE: every user's (admins) */
+#define PROTO_USAGE_MORE        0x2u    /* USAGE_REPLY: more records matched
+                                         * than the reply holds */
+
 /* The image has four channels, R, G, B and A. */
 #define PROTO_CHANNELS          4
 
@@ -445,6 +452,59 @@ typedef struct proto_admin_reply {      /* version 4 */
     proto_str software;
 } proto_admin_reply;
 
+/* What a user (or, for admins, every user) used in a window of time
+ * (PROTOCOL.md 7.24). Times are Unix ms; 0 leaves that side open. */
+typedef struct proto_usage {            /* version 4 */
+    uint32_t flags;                     /* PROTO_USAGE_JOBS, PROTO_USAGE_ALL */
+    int64_t since_ms, until_ms;         /* rows whose time t has since <= t
+                                         * < until */
+    uint32_t limit;                     /* at most this many records; 0:
+                                         * PROTO_MAX_USAGE_RECORDS */
+    proto_str user;                     /* only this user's; empty: the
+                                         * requester's, or an admin's view
+                                         * of every user */
+} proto_usage;
+
+/* One user's totals in a USAGE_REPLY (7.25). */
+typedef struct proto_usage_user {
+    uint32_t jobs, done, failed, cancelled;
+    uint64_t render_ms, rays, tiles, pixel_samples, bytes;
+    int64_t first_ms, last_ms;
+    uint64_t decayed_ms;                /* fair share's usage now; 0 when the
+                                         * reply's half_life_s is 0 */
+    uint32_t share_ppm;                 /* of every user's decayed usage, in
+                                         * millionths; 0 likewise */
+    int64_t uid;                        /* -1: none known */
+    proto_str user;
+} proto_usage_user;
+
+/* One job's row in a USAGE_REPLY with PROTO_USAGE_JOBS (7.25). */
+typedef struct proto_usage_job {
+    uint64_t job_id;
+    int64_t submitted_ms, started_ms, ended_ms;
+    uint8_t outcome;                    /* PROTO_JOB_DONE, _FAILED,
+                                         * _CANCELLED; 0: not ended */
+    uint64_t render_ms, rays, tiles, pixel_samples, bytes;
+    int64_t owner_uid;                  /* -1: none known */
+    uint8_t owner_auth;                 /* enum proto_owner_auth */
+    proto_str owner;
+} proto_usage_job;
+
+/* Encoding reads users[0 .. count) or, with PROTO_USAGE_JOBS, jobs[0 ..
+ * count); when that array is NULL, the records of a decoded reply.
+ * Decoding leaves both NULL and keeps the validated records as a view:
+ * walk them with proto_usage_next_user() or proto_usage_next_job(). */
+typedef struct proto_usage_reply {      /* version 4 */
+    uint32_t flags;                     /* PROTO_USAGE_JOBS, PROTO_USAGE_MORE */
+    int64_t now_ms;                     /* the server's clock: decay's now */
+    uint32_t half_life_s;               /* fair share's; 0: not known */
+    uint32_t count;
+    uint16_t version;                   /* decoded: the records' layout */
+    const proto_usage_user *users;
+    const proto_usage_job *jobs;
+    proto_bytes records;
+} proto_usage_reply;
+
 /* A frame: its type, its tag, and the member of u that the type names.
  * SUBMIT_END has no payload and uses no member. version is the protocol
  * version whose layout the payload has: proto_encode writes that layout
@@ -475,6 +535,8 @@ typedef struct proto_msg {
         proto_ok ok;
         proto_admin admin;
         proto_admin_reply admin_reply;
+        proto_usage usage;
+        proto_usage_reply usage_reply;
     } u;
 } proto_msg;
 
@@ -505,6 +567,14 @@ int proto_frame_decode(const uint8_t *buf, size_t avail, uint16_t version,
  * fills *out (views into the payload); 0 at the end. */
 int proto_list_job(const proto_list_reply *r, size_t *cursor,
                    proto_job_info *out);
+
+/* Walk a decoded USAGE_REPLY the same way: the user records (without
+ * PROTO_USAGE_JOBS) or the job records (with it); 0 at the end, and at
+ * once for the other kind. */
+int proto_usage_next_user(const proto_usage_reply *r, size_t *cursor,
+                          proto_usage_user *out);
+int proto_usage_next_job(const proto_usage_reply *r, size_t *cursor,
+                         proto_usage_job *out);
 
 /* --- output buffer and encoding ------------------------------------ */
 

@@ -38,7 +38,7 @@ static const uint16_t all_types[] = {
     PROTO_ERROR, PROTO_HELLO_OK, PROTO_PONG, PROTO_READY, PROTO_ACCEPTED,
     PROTO_IMAGE_INFO, PROTO_TILE, PROTO_PROGRESS, PROTO_END,
     PROTO_STATUS_REPLY, PROTO_LIST_REPLY, PROTO_OK,
-    PROTO_ADMIN, PROTO_ADMIN_REPLY,
+    PROTO_ADMIN, PROTO_ADMIN_REPLY, PROTO_USAGE, PROTO_USAGE_REPLY,
 };
 #define NTYPES (sizeof all_types / sizeof all_types[0])
 
@@ -76,6 +76,60 @@ static proto_job_info sample_job(uint64_t id)
 }
 
 static proto_job_info list_jobs[3];
+static proto_usage_user usage_users[2];
+static proto_usage_job usage_jobs[3];
+
+/* Two users' totals of a USAGE_REPLY, with decayed usage. */
+static void sample_usage_users(void)
+{
+    memset(usage_users, 0, sizeof usage_users);
+    usage_users[0].user = proto_str_from("alice");
+    usage_users[0].uid = 1001;
+    usage_users[0].jobs = 5;
+    usage_users[0].done = 3;
+    usage_users[0].failed = 1;
+    usage_users[0].cancelled = 1;
+    usage_users[0].render_ms = 3600000;
+    usage_users[0].rays = 1ull << 36;
+    usage_users[0].tiles = 2040;
+    usage_users[0].pixel_samples = 1920ull * 1080 * 64;
+    usage_users[0].bytes = 1ull << 30;
+    usage_users[0].first_ms = 1700000000000ll;
+    usage_users[0].last_ms = 1700000500000ll;
+    usage_users[0].decayed_ms = 1800000;
+    usage_users[0].share_ppm = 900000;
+    usage_users[1].user = proto_str_from("bob.m-2");
+    usage_users[1].uid = -1;
+    usage_users[1].jobs = 1;
+    usage_users[1].first_ms = 1700000100000ll;
+    usage_users[1].last_ms = 1700000100000ll;
+    usage_users[1].decayed_ms = 200000;
+    usage_users[1].share_ppm = 100000;
+}
+
+/* Three job rows: done, cancelled, and one still running. */
+static void sample_usage_jobs(void)
+{
+    memset(usage_jobs, 0, sizeof usage_jobs);
+    for (int i = 0; i < 3; i++) {
+        usage_jobs[i].job_id = 30 - (uint64_t)i;
+        usage_jobs[i].owner = proto_str_from(i == 1 ? "bob" : "alice");
+        usage_jobs[i].owner_uid = i == 1 ? -1 : 1001;
+        usage_jobs[i].owner_auth = i == 1 ? PROTO_OWNER_TOKEN : PROTO_OWNER_UNIX;
+        usage_jobs[i].submitted_ms = 1700000000000ll + i;
+        usage_jobs[i].render_ms = 1000u * (uint64_t)(i + 1);
+        usage_jobs[i].tiles = 6;
+    }
+    usage_jobs[0].started_ms = 1700000001000ll;
+    usage_jobs[0].ended_ms = 1700000009000ll;
+    usage_jobs[0].outcome = PROTO_JOB_DONE;
+    usage_jobs[0].rays = 123456789;
+    usage_jobs[0].pixel_samples = 160 * 90 * 4;
+    usage_jobs[0].bytes = 54321;
+    usage_jobs[1].ended_ms = 1700000002000ll;
+    usage_jobs[1].outcome = PROTO_JOB_CANCELLED;
+    usage_jobs[2].started_ms = 1700000003000ll;
+}
 
 /* A representative, valid message of each type. */
 static void sample(uint16_t type, proto_msg *m)
@@ -157,6 +211,21 @@ static void sample(uint16_t type, proto_msg *m)
         a->software = proto_str_from("tesserad 0.1.0");
         break;
     }
+    case PROTO_USAGE:
+        m->u.usage.flags = PROTO_USAGE_JOBS;
+        m->u.usage.since_ms = 1700000000000ll;
+        m->u.usage.until_ms = 1700086400000ll;
+        m->u.usage.limit = 100;
+        m->u.usage.user = proto_str_from("alice");
+        break;
+    case PROTO_USAGE_REPLY:
+        sample_usage_users();
+        m->u.usage_reply.flags = PROTO_USAGE_MORE;
+        m->u.usage_reply.now_ms = 1700000600000ll;
+        m->u.usage_reply.half_life_s = 7 * 86400;
+        m->u.usage_reply.count = 2;
+        m->u.usage_reply.users = usage_users;
+        break;
     case PROTO_SET_PRIORITY:
         m->u.set_priority.job_id = 5;
         m->u.set_priority.priority = PROTO_MIN_PRIORITY;
@@ -444,6 +513,74 @@ TEST(list_reply_walk)
     free(frame);
 }
 
+TEST(usage_reply_walk)
+{
+    proto_msg m, d, again;
+    proto_err err;
+    proto_usage_user u;
+    proto_usage_job j;
+    uint8_t *frame, *copy = NULL, *frame2;
+    size_t len, len2, cursor = 0;
+    int n = 0;
+
+    /* job rows: walked in order, re-encoded from the view to the same bytes */
+    sample_usage_jobs();
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE_REPLY;
+    m.tag = 5;
+    m.u.usage_reply.flags = PROTO_USAGE_JOBS;
+    m.u.usage_reply.now_ms = 1700000010000ll;
+    m.u.usage_reply.count = 3;
+    m.u.usage_reply.jobs = usage_jobs;
+    frame = encode_exact(&m, &len);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
+    while (proto_usage_next_job(&d.u.usage_reply, &cursor, &j) == 1) {
+        CHECK(j.job_id == usage_jobs[n].job_id);
+        CHECK(j.outcome == usage_jobs[n].outcome);
+        CHECK(j.owner_uid == usage_jobs[n].owner_uid);
+        CHECK(j.owner_auth == usage_jobs[n].owner_auth);
+        CHECK(j.render_ms == usage_jobs[n].render_ms);
+        CHECK(str_eq(j.owner, n == 1 ? "bob" : "alice"));
+        n++;
+    }
+    CHECK(n == 3 && cursor == d.u.usage_reply.records.len);
+    again = d;
+    frame2 = encode_exact(&again, &len2);
+    CHECK(frame2 && len2 == len && memcmp(frame, frame2, len) == 0);
+    free(frame2);
+    free(copy);
+    free(frame);
+
+    /* user totals: the sample's two */
+    sample(PROTO_USAGE_REPLY, &m);
+    frame = encode_exact(&m, &len);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
+    cursor = 0;
+    n = 0;
+    CHECK(d.u.usage_reply.flags == PROTO_USAGE_MORE);
+    while (proto_usage_next_user(&d.u.usage_reply, &cursor, &u) == 1) {
+        CHECK(str_eq(u.user, n ? "bob.m-2" : "alice"));
+        CHECK(u.uid == usage_users[n].uid && u.jobs == usage_users[n].jobs);
+        CHECK(u.decayed_ms == usage_users[n].decayed_ms);
+        n++;
+    }
+    CHECK(n == 2);
+    free(copy);
+    free(frame);
+
+    /* an empty report */
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE_REPLY;
+    m.u.usage_reply.now_ms = 1;
+    frame = encode_exact(&m, &len);
+    CHECK(frame && len == PROTO_HEADER_SIZE + 20);
+    CHECK(frame && decode_copy(frame, len, 0, &d, &err, &copy) == 1);
+    cursor = 0;
+    CHECK(proto_usage_next_user(&d.u.usage_reply, &cursor, &u) == 0);
+    free(copy);
+    free(frame);
+}
+
 /* Bytes written by hand from PROTOCOL.md: if these fail, the spec and the
  * code disagree, and a client written from the spec would not work. */
 TEST(golden_bytes)
@@ -505,7 +642,7 @@ TEST(golden_bytes)
 /* --- every message type, byte by byte from PROTOCOL.md ---------------- */
 
 /*
- * One test per message type of section 4's table (22 of them). Each frame
+ * One test per message type of section 4's table (ADMIN's aside). Each frame
  * below was written by hand from the spec, not printed by the encoder: the
  * 16-byte header of section 4 (magic "TSRP", u16 type, u16 flags 0, u32
  * payload length, u32 tag), then the fields of the type's table in section
@@ -1300,8 +1437,181 @@ TEST(spec_ok)
     free(copy);
 }
 
+/* 7.24's example: alice's jobs since 2025-12-01 00:00 UTC, the newest 20. */
+TEST(spec_usage)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x0c, 0x00, 0x00, 0x00,     /* USAGE */
+        0x1f, 0x00, 0x00, 0x00, 0x09, 0x00, 0x00, 0x00, /* len 31, tag 9 */
+        0x01, 0x00, 0x00, 0x00,                         /* flags JOBS */
+        0x00, 0x84, 0x35, 0xd7, 0x9a, 0x01, 0x00, 0x00, /* since_ms */
+        0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* until_ms 0 */
+        0x14, 0x00, 0x00, 0x00,                         /* limit 20 */
+        0x05, 0x00, 'a', 'l', 'i', 'c', 'e',            /* user */
+    };
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+    proto_err err;
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE;
+    m.tag = 9;
+    m.u.usage.flags = PROTO_USAGE_JOBS;
+    m.u.usage.since_ms = 1764547200000ll;
+    m.u.usage.limit = 20;
+    m.u.usage.user = proto_str_from("alice");
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.usage.flags == PROTO_USAGE_JOBS);
+    CHECK(d.u.usage.since_ms == 1764547200000ll && d.u.usage.until_ms == 0);
+    CHECK(d.u.usage.limit == 20 && str_eq(d.u.usage.user, "alice"));
+    free(copy);
+
+    /* a version 3 connection does not know the type (section 4) */
+    CHECK(decode_copy(f, sizeof f, 3, &d, &err, &copy) == -1);
+    CHECK(err.code == PROTO_E_UNKNOWN_TYPE && err.fatal);
+    CHECK_STR_CONTAINS(err.msg, "USAGE is protocol version 4's");
+    free(copy);
+}
+
+/* 7.25's example: alice's totals with a one-week half-life. */
+TEST(spec_usage_reply)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x4d, 0x00, 0x00, 0x00,     /* USAGE_REPLY */
+        0x77, 0x00, 0x00, 0x00, 0x09, 0x00, 0x00, 0x00, /* len 119, tag 9 */
+        0x00, 0x00, 0x00, 0x00,                         /* flags: totals */
+        0x00, 0xb2, 0x32, 0xf2, 0x9a, 0x01, 0x00, 0x00, /* now_ms */
+        0x80, 0x3a, 0x09, 0x00,                         /* half_life_s */
+        0x01, 0x00, 0x00, 0x00,                         /* count 1 */
+        0x03, 0x00, 0x00, 0x00,                         /* jobs 3 */
+        0x02, 0x00, 0x00, 0x00,                         /* done 2 */
+        0x01, 0x00, 0x00, 0x00,                         /* failed 1 */
+        0x00, 0x00, 0x00, 0x00,                         /* cancelled 0 */
+        0x00, 0xdd, 0x6d, 0x00, 0x00, 0x00, 0x00, 0x00, /* render_ms */
+        0x00, 0xf2, 0x05, 0x2a, 0x01, 0x00, 0x00, 0x00, /* rays */
+        0xfa, 0x05, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* tiles 1530 */
+        0x00, 0xb0, 0x7b, 0x01, 0x00, 0x00, 0x00, 0x00, /* pixel_samples */
+        0x00, 0x00, 0xe0, 0x01, 0x00, 0x00, 0x00, 0x00, /* bytes 30 MiB */
+        0x00, 0xb2, 0xc8, 0xd9, 0x9a, 0x01, 0x00, 0x00, /* first_ms */
+        0xc0, 0x6f, 0x23, 0xf2, 0x9a, 0x01, 0x00, 0x00, /* last_ms */
+        0x40, 0x4b, 0x4c, 0x00, 0x00, 0x00, 0x00, 0x00, /* decayed_ms */
+        0x90, 0xd0, 0x03, 0x00,                         /* share_ppm */
+        0xe9, 0x03, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* uid 1001 */
+        0x05, 0x00, 'a', 'l', 'i', 'c', 'e',            /* user */
+    };
+    proto_usage_user u, got;
+    proto_usage_job j;
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+    size_t cursor = 0;
+
+    memset(&u, 0, sizeof u);
+    u.jobs = 3;
+    u.done = 2;
+    u.failed = 1;
+    u.render_ms = 7200000;
+    u.rays = 5000000000ull;
+    u.tiles = 1530;
+    u.pixel_samples = 24883200;
+    u.bytes = 31457280;
+    u.first_ms = 1764590400000ll;
+    u.last_ms = 1764999000000ll;
+    u.decayed_ms = 5000000;
+    u.share_ppm = 250000;
+    u.uid = 1001;
+    u.user = proto_str_from("alice");
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE_REPLY;
+    m.tag = 9;
+    m.u.usage_reply.now_ms = 1765000000000ll;
+    m.u.usage_reply.half_life_s = 604800;
+    m.u.usage_reply.count = 1;
+    m.u.usage_reply.users = &u;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.usage_reply.flags == 0 && d.u.usage_reply.count == 1);
+    CHECK(d.u.usage_reply.now_ms == 1765000000000ll);
+    CHECK(d.u.usage_reply.half_life_s == 604800);
+    CHECK(d.u.usage_reply.users == NULL && d.u.usage_reply.jobs == NULL);
+    CHECK(proto_usage_next_job(&d.u.usage_reply, &cursor, &j) == 0);
+    CHECK(proto_usage_next_user(&d.u.usage_reply, &cursor, &got) == 1);
+    CHECK(got.jobs == 3 && got.done == 2 && got.failed == 1 && got.cancelled == 0);
+    CHECK(got.render_ms == 7200000 && got.rays == 5000000000ull);
+    CHECK(got.tiles == 1530 && got.pixel_samples == 24883200);
+    CHECK(got.bytes == 31457280);
+    CHECK(got.first_ms == 1764590400000ll && got.last_ms == 1764999000000ll);
+    CHECK(got.decayed_ms == 5000000 && got.share_ppm == 250000);
+    CHECK(got.uid == 1001 && str_eq(got.user, "alice"));
+    CHECK(proto_usage_next_user(&d.u.usage_reply, &cursor, &got) == 0);
+    free(copy);
+}
+
+/* 7.25's job record: job 17 of uid 1000, done, with every field distinct. */
+TEST(spec_usage_reply_jobs)
+{
+    static const uint8_t f[] = {
+        'T', 'S', 'R', 'P', 0x4d, 0x00, 0x00, 0x00,     /* USAGE_REPLY */
+        0x6b, 0x00, 0x00, 0x00, 0x0a, 0x00, 0x00, 0x00, /* len 107, tag 10 */
+        0x03, 0x00, 0x00, 0x00,                         /* flags JOBS|MORE */
+        0xd0, 0x07, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* now_ms 2000 */
+        0x00, 0x00, 0x00, 0x00,                         /* half_life_s 0 */
+        0x01, 0x00, 0x00, 0x00,                         /* count 1 */
+        0x11, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* job_id 17 */
+        0xe8, 0x03, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* submitted 1000 */
+        0x4c, 0x04, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* started 1100 */
+        0xb0, 0x04, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* ended 1200 */
+        0x03,                                           /* outcome done */
+        0xc8, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* render_ms 200 */
+        0x00, 0x00, 0x01, 0x00, 0x00, 0x00, 0x00, 0x00, /* rays 65536 */
+        0x06, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* tiles 6 */
+        0x00, 0xe1, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* pixel_samples 57600 */
+        0x39, 0x30, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* bytes 12345 */
+        0xe8, 0x03, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, /* owner_uid 1000 */
+        0x01,                                           /* owner_auth unix */
+        0x03, 0x00, 'b', 'o', 'b',                      /* owner */
+    };
+    proto_usage_job j, got;
+    proto_usage_user u;
+    proto_msg m, d;
+    uint8_t *copy = NULL;
+    size_t cursor = 0;
+
+    memset(&j, 0, sizeof j);
+    j.job_id = 17;
+    j.submitted_ms = 1000;
+    j.started_ms = 1100;
+    j.ended_ms = 1200;
+    j.outcome = PROTO_JOB_DONE;
+    j.render_ms = 200;
+    j.rays = 65536;
+    j.tiles = 6;
+    j.pixel_samples = 57600;
+    j.bytes = 12345;
+    j.owner_uid = 1000;
+    j.owner_auth = PROTO_OWNER_UNIX;
+    j.owner = proto_str_from("bob");
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE_REPLY;
+    m.tag = 10;
+    m.u.usage_reply.flags = PROTO_USAGE_JOBS | PROTO_USAGE_MORE;
+    m.u.usage_reply.now_ms = 2000;
+    m.u.usage_reply.count = 1;
+    m.u.usage_reply.jobs = &j;
+    CHECK(spec_frame(&m, f, sizeof f, &d, &copy));
+    CHECK(d.u.usage_reply.flags == (PROTO_USAGE_JOBS | PROTO_USAGE_MORE));
+    CHECK(proto_usage_next_user(&d.u.usage_reply, &cursor, &u) == 0);
+    CHECK(proto_usage_next_job(&d.u.usage_reply, &cursor, &got) == 1);
+    CHECK(got.job_id == 17 && got.submitted_ms == 1000 && got.started_ms == 1100);
+    CHECK(got.ended_ms == 1200 && got.outcome == PROTO_JOB_DONE);
+    CHECK(got.render_ms == 200 && got.rays == 65536 && got.tiles == 6);
+    CHECK(got.pixel_samples == 57600 && got.bytes == 12345);
+    CHECK(got.owner_uid == 1000 && got.owner_auth == PROTO_OWNER_UNIX);
+    CHECK(str_eq(got.owner, "bob"));
+    CHECK(proto_usage_next_job(&d.u.usage_reply, &cursor, &got) == 0);
+    free(copy);
+}
+
 /* Section 4's table as the spec prints it: number, name, direction and
- * payload limit of each of the 22 types, and nothing else defined. */
+ * payload limit of each of the 26 types, and nothing else defined. */
 TEST(spec_type_table)
 {
     static const struct {
@@ -1321,6 +1631,7 @@ TEST(spec_type_table)
         { 0x09, "CANCEL", 1, 8 },
         { 0x0a, "SET_PRIORITY", 1, 12 },
         { 0x0b, "ADMIN", 1, 1 },
+        { 0x0c, "USAGE", 1, 90 },
         { 0x40, "ERROR", 0, 4096 },
         { 0x41, "HELLO_OK", 0, 4096 },
         { 0x42, "PONG", 0, 8 },
@@ -1334,11 +1645,12 @@ TEST(spec_type_table)
         { 0x4a, "LIST_REPLY", 0, 6971404 },
         { 0x4b, "OK", 0, 9 },
         { 0x4c, "ADMIN_REPLY", 0, 198 },
+        { 0x4d, "USAGE_REPLY", 0, 647188 },
     };
     size_t i, n = sizeof t / sizeof t[0];
     unsigned type, defined = 0;
 
-    CHECK(n == 24 && NTYPES == 24);
+    CHECK(n == 26 && NTYPES == 26);
     for (i = 0; i < n; i++) {
         const char *name = proto_type_name(t[i].type);
 
@@ -1351,7 +1663,12 @@ TEST(spec_type_table)
     }
     for (type = 0; type <= 0xffff; type++)
         defined += proto_type_name((uint16_t)type) != NULL;
-    CHECK(defined == 24);
+    CHECK(defined == 26);
+    /* the version 4 types are unknown to earlier versions (section 11) */
+    for (i = 0; i < n; i++)
+        CHECK(proto_type_since(t[i].type) ==
+              (t[i].type == 0x0b || t[i].type == 0x0c || t[i].type == 0x4c ||
+               t[i].type == 0x4d ? 4 : 1));
 }
 
 TEST(frame_stream)
@@ -1836,6 +2153,61 @@ TEST(value_checks)
     expect_refused(&m, PROTO_E_BAD_REQUEST, "empty TILE");
     sample(PROTO_ERROR, &m); m.u.error.fatal = 2;
     expect_refused(&m, PROTO_E_BAD_REQUEST, "fatal 2");
+
+    sample(PROTO_USAGE, &m); m.u.usage.flags = 4;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "USAGE flag bit 2");
+    sample(PROTO_USAGE, &m); m.u.usage.until_ms = m.u.usage.since_ms;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "USAGE empty window");
+    sample(PROTO_USAGE, &m); m.u.usage.since_ms = -1;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "USAGE since -1");
+    sample(PROTO_USAGE, &m); m.u.usage.limit = PROTO_MAX_USAGE_RECORDS + 1;
+    expect_refused(&m, PROTO_E_TOO_LARGE, "USAGE limit 4097");
+    sample(PROTO_USAGE, &m); m.u.usage.flags |= PROTO_USAGE_ALL;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "USAGE ALL and a user");
+    sample(PROTO_USAGE, &m); m.u.usage.since_ms = 0;     /* open start: fine */
+    {
+        proto_buf b;
+        proto_err err;
+        proto_buf_init(&b, 0);
+        CHECK(proto_encode(&b, &m, &err) == 0);
+        m.u.usage.flags = PROTO_USAGE_ALL;
+        m.u.usage.user = proto_str_from("");
+        CHECK(proto_encode(&b, &m, &err) == 0);
+        proto_buf_free(&b);
+    }
+    sample(PROTO_USAGE_REPLY, &m); m.u.usage_reply.half_life_s = 0;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "decayed usage without a half-life");
+    sample(PROTO_USAGE_REPLY, &m); usage_users[1].done = 2;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "done > jobs");
+    sample(PROTO_USAGE_REPLY, &m); usage_users[0].share_ppm = 1000001;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "share above a million");
+    sample(PROTO_USAGE_REPLY, &m); usage_users[1].user = proto_str_from("");
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "an empty user name");
+    sample(PROTO_USAGE_REPLY, &m); usage_users[1].uid = -2;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "uid -2");
+    sample(PROTO_USAGE_REPLY, &m); m.u.usage_reply.flags = 4;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "USAGE_REPLY flag bit 2");
+    sample(PROTO_USAGE_REPLY, &m); m.u.usage_reply.count = PROTO_MAX_USAGE_RECORDS + 1;
+    expect_refused(&m, PROTO_E_TOO_LARGE, "4097 records");
+    sample_usage_jobs();
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE_REPLY;
+    m.u.usage_reply.flags = PROTO_USAGE_JOBS;
+    m.u.usage_reply.count = 3;
+    m.u.usage_reply.jobs = usage_jobs;
+    usage_jobs[2].outcome = PROTO_JOB_RUNNING;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "outcome running");
+    sample_usage_jobs();
+    usage_jobs[0].job_id = 0;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "job 0");
+    sample_usage_jobs();
+    usage_jobs[1].owner_auth = PROTO_OWNER_AUTH_MAX + 1;
+    expect_refused(&m, PROTO_E_TOO_LARGE, "owner auth 4");
+    sample_usage_jobs();
+    usage_jobs[1].ended_ms = -5;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "ended -5");
+    m.u.usage_reply.jobs = NULL;
+    expect_refused(&m, PROTO_E_BAD_REQUEST, "no records with a count");
 }
 
 TEST(decoder_rejects_bad_values)
@@ -2201,6 +2573,7 @@ int main(void)
     RUN(roundtrip_every_type);
     RUN(roundtrip_fields);
     RUN(list_reply_walk);
+    RUN(usage_reply_walk);
     RUN(golden_bytes);
     RUN(spec_hello);
     RUN(spec_hello_ok);
@@ -2224,6 +2597,9 @@ int main(void)
     RUN(spec_status_reply);
     RUN(spec_list_reply);
     RUN(spec_ok);
+    RUN(spec_usage);
+    RUN(spec_usage_reply);
+    RUN(spec_usage_reply_jobs);
     RUN(spec_type_table);
     RUN(frame_stream);
     RUN(buf_queue);

@@ -30,7 +30,7 @@ static const uint16_t fuzz_types[] = {
     PROTO_ERROR, PROTO_HELLO_OK, PROTO_PONG, PROTO_READY, PROTO_ACCEPTED,
     PROTO_IMAGE_INFO, PROTO_TILE, PROTO_PROGRESS, PROTO_END,
     PROTO_STATUS_REPLY, PROTO_LIST_REPLY, PROTO_OK,
-    PROTO_ADMIN, PROTO_ADMIN_REPLY,
+    PROTO_ADMIN, PROTO_ADMIN_REPLY, PROTO_USAGE, PROTO_USAGE_REPLY,
 };
 
 /* What the daemon and the client would do next with a decoded message:
@@ -66,6 +66,17 @@ static void exercise(const proto_msg *m, const uint8_t *payload, size_t len)
         while (proto_list_job(&m->u.list_reply, &cursor, &j) == 1)
             n++;
         if (n != m->u.list_reply.count)
+            abort();
+    } else if (m->type == PROTO_USAGE_REPLY) {
+        proto_usage_user u;
+        proto_usage_job j;
+        size_t cursor = 0;
+        uint32_t n = 0;
+
+        while (proto_usage_next_user(&m->u.usage_reply, &cursor, &u) == 1 ||
+               proto_usage_next_job(&m->u.usage_reply, &cursor, &j) == 1)
+            n++;
+        if (n != m->u.usage_reply.count)
             abort();
     } else if (m->type == PROTO_ATTACH) {
         (void)proto_attach_check(&m->u.attach,
@@ -191,6 +202,26 @@ int fuzz_seeds(const char *dir)
     m.u.list_reply.total = m.u.list_reply.count = 1;
     m.u.list_reply.jobs = &job;
     rc |= write_seed(dir, "list_reply", &m);
+
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE;
+    m.u.usage.flags = PROTO_USAGE_JOBS;
+    m.u.usage.since_ms = 1;
+    m.u.usage.user = proto_str_from("seed");
+    rc |= write_seed(dir, "usage", &m);
+
+    proto_usage_job uj;
+    memset(&uj, 0, sizeof uj);
+    uj.job_id = 1;
+    uj.ended_ms = 2;
+    uj.outcome = PROTO_JOB_DONE;
+    uj.owner = proto_str_from("seed");
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_USAGE_REPLY;
+    m.u.usage_reply.flags = PROTO_USAGE_JOBS;
+    m.u.usage_reply.count = 1;
+    m.u.usage_reply.jobs = &uj;
+    rc |= write_seed(dir, "usage_reply", &m);
 
     memset(&m, 0, sizeof m);
     m.type = PROTO_ERROR;
