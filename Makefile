@@ -49,7 +49,7 @@ DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/request.c \
               daemon/conn.c daemon/stream.c daemon/upload.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c \
-              daemon/access.c daemon/acct.c
+              daemon/access.c daemon/acct.c daemon/ledger.c daemon/usage.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \
@@ -57,7 +57,8 @@ CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/stream.c client/ui.c
 TOOLS_SRC  := tools/mkmesh.c
 
-UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool test_acct
+UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool test_acct \
+              test_ledger
 
 RENDER_OBJ := $(RENDER_SRC:%.c=$(B)/%.o)
 EXRIO_OBJ  := $(EXRIO_SRC:%.c=$(B)/%.o)
@@ -111,6 +112,11 @@ $(B)/tests/test_spool: $(B)/tests/unit/test_spool.o $(B)/daemon/spool.o \
 $(B)/tests/test_acct: $(B)/tests/unit/test_acct.o $(B)/daemon/acct.o
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_SQLITE) -lm
+
+$(B)/tests/test_ledger: $(B)/tests/unit/test_ledger.o $(B)/daemon/ledger.o \
+                       $(B)/daemon/acct.o $(B)/daemon/log.o $(PROTO_OBJ)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_SQLITE) $(LIBS_SYSTEMD) -lm
 
 $(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
 	@mkdir -p $(dir $@)

@@ -346,6 +346,19 @@ int conn_send(conn *c, proto_msg *m)
     return 0;
 }
 
+int conn_send_frame(conn *c, const uint8_t *frame, size_t len)
+{
+    if (proto_buf_append(&c->out, frame, len) < 0) {
+        log_warnx("%s: cannot queue a frame of %zu bytes (the output is full); "
+                  "closing", c->peer, len);
+        c->closing = 1;
+        return -1;
+    }
+    C.out_total += len;
+    c->tx_queued += len;
+    return 0;
+}
+
 void conn_send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e)
 {
     proto_msg m = {.type = PROTO_ERROR, .tag = tag};

@@ -156,6 +156,10 @@ void conn_trim_input(conn *c);
  * peer stopped reading long ago: c is marked closing. 0, or -1. */
 int conn_send(conn *c, proto_msg *m);
 
+/* Queues a whole frame encoded elsewhere for c's protocol version (the
+ * accounting thread's USAGE_REPLY), bound as conn_send's. 0, or -1. */
+int conn_send_frame(conn *c, const uint8_t *frame, size_t len);
+
 /* Queues an ERROR for e (a fatal one closes c once the output is out), or
  * for code and msg with the code's default fatality. */
 void conn_send_err(conn *c, uint32_t tag, uint64_t job_id, const proto_err *e);

@@ -3,8 +3,8 @@
  * its receive buffer (a header is read whole and its length checked
  * against the type's limit before its payload is buffered), decoded, and
  * handled by the connection's state: HELLO in HANDSHAKE; PING, STATUS,
- * LIST, CANCEL and SET_PRIORITY here; SUBMIT and its DATA in upload.c;
- * ATTACH in stream.c. Replies go into the connection's output (conn.c).
+ * LIST, CANCEL, SET_PRIORITY and ADMIN here; SUBMIT and its DATA in
+ * upload.c; ATTACH in stream.c; USAGE in usage.c. Replies go into the connection's output (conn.c).
  * Event loop thread only (server.c calls in; nothing here calls up).
  */
 #include <assert.h>
@@ -19,6 +19,7 @@
 #include "daemon/request.h"
 #include "daemon/stream.h"
 #include "daemon/upload.h"
+#include "daemon/usage.h"
 #include "proto/proto.h"
 #include "render/render.h"
 
@@ -269,6 +270,9 @@ static void on_request(conn *c, const proto_msg *m)
         return;
     case PROTO_ADMIN:
         on_admin(c, m);
+        return;
+    case PROTO_USAGE:
+        usage_request(c, m);
         return;
     case PROTO_ATTACH:
     case PROTO_STATUS:

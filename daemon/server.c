@@ -9,9 +9,10 @@
  * only while it is nearly empty. Submissions are upload.c's; the
  * connection struct they share is conn.h.
  *
- * Work reaches the render threads through jobs.c; their news comes back
- * as events on an eventfd. Nothing here renders, validates scenes or
- * fsyncs on the hot path.
+ * Work reaches the render threads through jobs.c, and usage reports the
+ * accounting thread through ledger.c; their news comes back as events on
+ * eventfds. Nothing here renders, validates scenes, reads the accounting
+ * or fsyncs on the hot path.
  */
 #define _GNU_SOURCE     /* accept4, struct ucred */
 #include <arpa/inet.h>
@@ -44,6 +45,7 @@
 #include "daemon/upload.h"
 #include "daemon/daemon.h"
 #include "daemon/jobs.h"
+#include "daemon/ledger.h"
 #include "daemon/listen.h"
 #include "daemon/log.h"
 #include "daemon/modbus.h"
@@ -67,6 +69,7 @@ static struct {
     config cfg;
     server_reload_fn reload;
     int ep, wake_fd, urgent_fd, sig_fd;
+    int ledger_fd;              /* usage reports answered (ledger.c) */
     int wake_armed;             /* wake_fd is in the epoll set */
     int64_t wake_rearm_ms;      /* when to put it back */
     int tcp_fd, unix_fd;
@@ -317,6 +320,29 @@ static void on_jobs_events(void)
     notify_jobs_changed(now);
 }
 
+/* Sends the usage reports the accounting thread has answered, to the
+ * connections still there. */
+static void on_ledger_events(void)
+{
+    uint64_t v;
+    ssize_t r = read(S.ledger_fd, &v, sizeof v);
+    (void)r;
+    int64_t now = jobs_now_ms();
+    for (ledger_event *e = ledger_events_take(), *next; e; e = next) {
+        next = e->next;
+        conn *c = conn_by_id(e->conn_id);
+        if (c && !c->closing) {
+            if (e->err.code)
+                conn_send_err(c, e->tag, 0, &e->err);
+            else
+                conn_send_frame(c, e->frame, e->len);
+            conn_pump(c, now);
+        }
+        free(e);
+    }
+    S.trim = 1;     /* a report's buffers were freed */
+}
+
 /* --- timers ------------------------------------------------------------- */
 
 static void on_tick(int64_t now)
@@ -394,7 +420,7 @@ static int ep_add(int fd, void *tag)
 }
 
 /* epoll tags for the non-connection fds */
-static char TAG_TCP, TAG_UNIX, TAG_WAKE, TAG_URGENT, TAG_SIG;
+static char TAG_TCP, TAG_UNIX, TAG_WAKE, TAG_URGENT, TAG_SIG, TAG_LEDGER;
 
 /* Listens to the workers' eventfd, or stops listening until rearm_ms. */
 static void wake_arm(int on, int64_t rearm_ms)
@@ -475,6 +501,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     S.cfg = *cfg;
     S.reload = reload;
     S.tcp_fd = S.unix_fd = S.wake_fd = S.sig_fd = S.ep = S.modbus_fd = -1;
+    S.ledger_fd = -1;
     notify_init();
 
     raise_fd_limit();
@@ -524,8 +551,10 @@ int server_run(const config *cfg, server_reload_fn reload)
     S.sig_fd = signalfd(-1, &mask, SFD_NONBLOCK | SFD_CLOEXEC);
     S.wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
     S.urgent_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+    S.ledger_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
     S.ep = epoll_create1(EPOLL_CLOEXEC);
-    if (S.sig_fd < 0 || S.wake_fd < 0 || S.urgent_fd < 0 || S.ep < 0)
+    if (S.sig_fd < 0 || S.wake_fd < 0 || S.urgent_fd < 0 || S.ledger_fd < 0 ||
+        S.ep < 0)
         fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
     conn_setup(S.ep);
     conn_configure(cfg->output_budget_mib);
@@ -537,6 +566,10 @@ int server_run(const config *cfg, server_reload_fn reload)
     if (rt_device_init(cfg->embree_config, &rerr) < 0)
         fatalx(EX_USAGE, "embree_config: %s", rerr.msg);
 
+    /* before the jobs: their recovery may record, and their ids and fair
+     * share start from the accounting; without it the daemon runs on */
+    (void)ledger_start(cfg->spool, S.ledger_fd, err, sizeof err);
+
     jobs_config jc = jobs_cfg_of(cfg);
     notify_starting("recovering the spool");
     if (jobs_start(S.sp, &jc, S.wake_fd, S.urgent_fd, err, sizeof err) < 0)
@@ -547,7 +580,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     if ((S.tcp_fd >= 0 && ep_add(S.tcp_fd, &TAG_TCP) < 0) ||
         (S.unix_fd >= 0 && ep_add(S.unix_fd, &TAG_UNIX) < 0) ||
         ep_add(S.wake_fd, &TAG_WAKE) < 0 || ep_add(S.urgent_fd, &TAG_URGENT) < 0 ||
-        ep_add(S.sig_fd, &TAG_SIG) < 0)
+        ep_add(S.ledger_fd, &TAG_LEDGER) < 0 || ep_add(S.sig_fd, &TAG_SIG) < 0)
         fatalx(EX_OSERR, "epoll: %s", strerror(errno));
 
     log_info("tesserad ready: %s%s%s%s, spool %s, %d workers, embree isa %s",
@@ -588,6 +621,8 @@ int server_run(const config *cfg, server_reload_fn reload)
                 wake_arm(0, jobs_now_ms() + WAKE_COALESCE_MS);
             } else if (tag == &TAG_URGENT) {
                 on_jobs_events();       /* takes the tiles pending too */
+            } else if (tag == &TAG_LEDGER) {
+                on_ledger_events();
             } else if (tag == &TAG_SIG) {
                 struct signalfd_siginfo si;
                 while (read(S.sig_fd, &si, sizeof si) == (ssize_t)sizeof si) {
@@ -658,6 +693,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     }
     modbus_stop();
     jobs_stop();
+    ledger_stop();              /* after the jobs: writes their last rows */
     if (S.unix_fd >= 0) {
         close(S.unix_fd);
         if (!nf.n)              /* a socket unit's file stays for the next start */
@@ -668,6 +704,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     close(S.ep);
     close(S.wake_fd);
     close(S.urgent_fd);
+    close(S.ledger_fd);
     close(S.sig_fd);
     spool_close(S.sp);
     stream_fini();
