@@ -52,7 +52,8 @@ DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/access.c daemon/acct.c daemon/ledger.c daemon/usage.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
-              client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \
+              client/cmd_jobs.c client/cmd_submit.c client/cmd_usage.c \
+              client/cmd_wait.c \
               client/main.c client/net.c client/output.c client/scene.c \
               client/stream.c client/ui.c
 TOOLS_SRC  := tools/mkmesh.c

@@ -8,7 +8,7 @@
  * way (main.c down to client.c):
  *   main.c        command line: options, help, dispatch to a command
  *   cmd_*.c       one command each (submit, jobs = status/list/cancel/
- *                 priority, wait, fetch); cmd.h
+ *                 priority/admin, usage, wait, fetch); cmd.h
  *   stream.c      one job's stream: IMAGE_INFO, TILE, PROGRESS, END, with
  *                 reconnect-and-ATTACH when the connection breaks
  *   output.c      the EXR being received: temporary file, writer, rename

@@ -26,7 +26,9 @@ typedef struct client_opts {
     int have_state;                 /* --state was given */
     const char *user;               /* list, cancel --user */
     int mine;                       /* list, cancel --mine */
-    uint32_t limit;                 /* list --limit, 0: none */
+    uint32_t limit;                 /* list, usage --limit, 0: none */
+    int all, jobs;                  /* usage --all, --jobs */
+    int64_t since_ms, until_ms;     /* usage --since, --until; 0: open */
     int64_t wait_busy_ms;           /* --wait-busy, --no-wait-busy */
     int64_t reconnect_ms;           /* --reconnect */
     int server_timeout_ms;          /* --server-timeout */
@@ -44,6 +46,23 @@ typedef struct client_opts {
 void cmd_later(char *buf, size_t n, const char *command, uint64_t job,
                const client_opts *o, const net_addr *a);
 
+/*
+ * Connects, sends m, waits for want (cmd_jobs.c); a BUSY answer has it
+ * all done again after a pause (--wait-busy: the request was not carried
+ * out). A type the server's protocol version lacks is not sent: a clear
+ * error and EX_PROTOCOL. On failure prints and returns the status; on
+ * success returns 0 with *c open (net_close it) and r filled.
+ */
+int cmd_ask(const net_addr *a, net_conn **c, proto_msg *m, uint16_t want,
+            proto_msg *r, uint64_t job);
+
+/* A --since or --until DATE (cmd_usage.c): YYYY-MM-DD (its midnight),
+ * YYYY-MM-DDTHH:MM[:SS] (a space for the T too), local time; now; or now
+ * less a count of s, m, h, d or w ("now-7d", "-12h"), now_ms being Unix
+ * ms. 0 with *ms set, or -1 with why saying what was expected. */
+int cmd_usage_date(const char *s, int64_t now_ms, int64_t *ms, char *why,
+                   size_t n);
+
 /* Each returns the exit status. */
 int cmd_submit(const client_opts *o, const net_addr *a);
 int cmd_jobs_status(const client_opts *o, const net_addr *a);
@@ -51,6 +70,7 @@ int cmd_jobs_list(const client_opts *o, const net_addr *a);
 int cmd_jobs_cancel(const client_opts *o, const net_addr *a);
 int cmd_jobs_priority(const client_opts *o, const net_addr *a);
 int cmd_jobs_admin(const client_opts *o, const net_addr *a);
+int cmd_usage(const client_opts *o, const net_addr *a);
 int cmd_wait(const client_opts *o, const net_addr *a);
 int cmd_fetch(const client_opts *o, const net_addr *a);
 

@@ -207,12 +207,9 @@ static void print_row(const proto_job_info *j)
     printf("  %s\n", t);
 }
 
-/* Connects, sends m, waits for want; a BUSY answer has it all done again
- * after a pause (--wait-busy: the request was not carried out). On
- * failure prints and returns the status; on success returns 0 with c open
- * and r filled. */
-static int ask(const net_addr *a, net_conn **c, proto_msg *m, uint16_t want,
-               proto_msg *r, uint64_t job)
+/* Every request-and-answer command's exchange (cmd.h). */
+int cmd_ask(const net_addr *a, net_conn **c, proto_msg *m, uint16_t want,
+            proto_msg *r, uint64_t job)
 {
     net_busy busy;
     client_err e;
@@ -257,7 +254,7 @@ int cmd_jobs_status(const client_opts *o, const net_addr *a)
     memset(&m, 0, sizeof m);
     m.type = PROTO_STATUS;
     m.u.job.job_id = job_arg(o);
-    if ((rc = ask(a, &c, &m, PROTO_STATUS_REPLY, &r, m.u.job.job_id)) != 0)
+    if ((rc = cmd_ask(a, &c, &m, PROTO_STATUS_REPLY, &r, m.u.job.job_id)) != 0)
         return rc;
     if (ui_json_mode()) {
         json_job(&r.u.status.job, &r.u.status.host_flags);
@@ -296,7 +293,7 @@ int cmd_jobs_list(const client_opts *o, const net_addr *a)
     m.u.list.flags = o->mine ? PROTO_LIST_MINE : 0;
     m.u.list.limit = o->limit;
     m.u.list.user = proto_str_from(o->user);
-    if ((rc = ask(a, &c, &m, PROTO_LIST_REPLY, &r, 0)) != 0)
+    if ((rc = cmd_ask(a, &c, &m, PROTO_LIST_REPLY, &r, 0)) != 0)
         return rc;
     if ((rc = need_v4(c, o, "list")) != 0)
         return rc;
@@ -351,7 +348,7 @@ static int cancel_one(const net_addr *a, uint64_t id)
     memset(&m, 0, sizeof m);
     m.type = PROTO_CANCEL;
     m.u.job.job_id = id;
-    if ((rc = ask(a, &c, &m, PROTO_OK, &r, id)) != 0)
+    if ((rc = cmd_ask(a, &c, &m, PROTO_OK, &r, id)) != 0)
         return rc;
     print_ok(&r.u.ok, "cancel", 0);
     net_close(c);
@@ -376,7 +373,7 @@ static int select_jobs(const client_opts *o, const net_addr *a, uint64_t **ids,
         1u << PROTO_JOB_QUEUED | 1u << PROTO_JOB_RUNNING | 1u << PROTO_JOB_BLOCKED;
     m.u.list.flags = o->mine ? PROTO_LIST_MINE : 0;
     m.u.list.user = proto_str_from(o->user);
-    if ((*rc = ask(a, &c, &m, PROTO_LIST_REPLY, &r, 0)) != 0)
+    if ((*rc = cmd_ask(a, &c, &m, PROTO_LIST_REPLY, &r, 0)) != 0)
         return -1;
     if ((*rc = need_v4(c, o, "cancel")) != 0)
         return -1;
@@ -431,7 +428,7 @@ int cmd_jobs_admin(const client_opts *o, const net_addr *a)
     for (uint8_t k = 1; k <= PROTO_ADMIN_OP_MAX; k++)
         if (!strcmp(o->args[0], ops[k]))
             m.u.admin.op = k;
-    if ((rc = ask(a, &c, &m, PROTO_ADMIN_REPLY, &r, 0)) != 0)
+    if ((rc = cmd_ask(a, &c, &m, PROTO_ADMIN_REPLY, &r, 0)) != 0)
         return rc;
     const proto_admin_reply *h = &r.u.admin_reply;
     if (ui_json_mode()) {
@@ -485,7 +482,7 @@ int cmd_jobs_priority(const client_opts *o, const net_addr *a)
     m.type = PROTO_SET_PRIORITY;
     m.u.set_priority.job_id = job_arg(o);
     m.u.set_priority.priority = o->priority;
-    if ((rc = ask(a, &c, &m, PROTO_OK, &r, m.u.set_priority.job_id)) != 0)
+    if ((rc = cmd_ask(a, &c, &m, PROTO_OK, &r, m.u.set_priority.job_id)) != 0)
         return rc;
     print_ok(&r.u.ok, "priority", o->priority);
     net_close(c);

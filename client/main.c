@@ -15,13 +15,14 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "client/cmd.h"
 #include "client/ui.h"
 #include "exrio/exrio.h"
 
 enum cmd { C_SUBMIT, C_STATUS, C_LIST, C_WAIT, C_CANCEL, C_PRIORITY, C_FETCH,
-           C_ADMIN, C_HELP, NCMDS };
+           C_ADMIN, C_USAGE, C_HELP, NCMDS };
 
 /* command.nargs: any number of positional arguments (cancel's ids) */
 #define ANY_ARGS    (-2)
@@ -81,6 +82,18 @@ static const command commands[NCMDS] = {
         "until undrain. info: the host's state, workers and jobs. Each\n"
         "prints the host's state afterwards. For admins only: root, members\n"
         "of the server's admin_group, holders of an admin token.\n"},
+    [C_USAGE] = {"usage", 0, cmd_usage,
+        "[--user U|--all] [--since D] [--until D] [--jobs]",
+        "what jobs used: render time, rays, bytes (accounting)",
+        "Per-user totals (jobs, how they ended, render time, rays, pixels x\n"
+        "samples, bytes), or with --jobs one row per job, newest first, from\n"
+        "the server's accounting, which outlives the jobs and restarts. A job\n"
+        "counts at its end (a running one at its last record). You see your\n"
+        "own usage; admins see every user's (--user U for one). D is\n"
+        "YYYY-MM-DD (midnight), YYYY-MM-DDTHH:MM[:SS] (local time), now, or\n"
+        "now-7d / -12h (s, m, h, d, w); --until is exclusive. Render time is\n"
+        "worker time: two workers for an hour count 2 h. With fair share, a\n"
+        "share column: each user's part of all users' recent render time.\n"},
     [C_HELP] = {"help", -1, NULL, "[COMMAND]", "this help, or a command's", ""},
 };
 
@@ -88,7 +101,7 @@ enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
               O_WIDTH, O_HEIGHT, O_DEPTH, O_PRIORITY, O_LABEL, O_TILE, O_FLOAT,
               O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW, O_WAIT_BUSY,
               O_NO_WAIT_BUSY, O_SERVER_TIMEOUT, O_RECONNECT, O_VERBOSE,
-              O_USER, O_MINE, O_LIMIT };
+              O_USER, O_MINE, O_LIMIT, O_ALL, O_SINCE, O_UNTIL, O_JOBS };
 
 #define MAX_WAIT_S  86400       /* bound of the time options: a day */
 
@@ -150,12 +163,17 @@ static const option_def options[] = {
      "print the job id once accepted and exit; no image"},
     {"state", 0, "S", 0, 0, ONLY(C_LIST) | ONLY(C_CANCEL), O_STATE,
      "only jobs in these states (see `tessera list --help`)"},
-    {"user", 0, "NAME", 0, 0, ONLY(C_LIST) | ONLY(C_CANCEL), O_USER,
+    {"user", 0, "NAME", 0, 0, ONLY(C_LIST) | ONLY(C_CANCEL) | ONLY(C_USAGE), O_USER,
      "only this user's jobs"},
     {"mine", 0, NULL, 0, 0, ONLY(C_LIST) | ONLY(C_CANCEL), O_MINE,
      "only your own jobs"},
-    {"limit", 0, "N", 1, PROTO_MAX_LIST_JOBS, ONLY(C_LIST), O_LIMIT,
-     "the newest N jobs, newest first"},
+    {"limit", 0, "N", 1, PROTO_MAX_LIST_JOBS, ONLY(C_LIST) | ONLY(C_USAGE), O_LIMIT,
+     "the newest N jobs, newest first (usage: N rows)"},
+    {"all", 0, NULL, 0, 0, ONLY(C_USAGE), O_ALL, "every user's (admins)"},
+    {"since", 0, "DATE", 0, 0, ONLY(C_USAGE), O_SINCE,
+     "from DATE on (YYYY-MM-DD[THH:MM[:SS]], now-7d)"},
+    {"until", 0, "DATE", 0, 0, ONLY(C_USAGE), O_UNTIL, "before DATE"},
+    {"jobs", 0, NULL, 0, 0, ONLY(C_USAGE), O_JOBS, "one row per job, not totals"},
     {"reconnect", 0, "SECONDS", 0, MAX_WAIT_S,
      ONLY(C_SUBMIT) | ONLY(C_WAIT) | ONLY(C_FETCH), O_RECONNECT,
      "get a lost connection back within SECONDS (30)"},
@@ -174,14 +192,16 @@ static const char exit_table[] =
     "   66  cannot read the scene or a mesh file; no such job\n"
     "   69  unavailable: cannot connect; the server refused, or stayed busy\n"
     "       past --wait-busy; a limit on your own jobs or work (LIMIT, not\n"
-    "       retried: e.g. max_jobs_per_owner jobs queued or running already)\n"
+    "       retried: e.g. max_jobs_per_owner jobs queued or running already);\n"
+    "       the server keeps no accounting now (usage)\n"
     "   73  cannot create or write the output file\n"
     "   75  temporary failure: the connection broke, or the server stopped\n"
     "       answering (--server-timeout), and it did not come back within\n"
     "       --reconnect (30 s); the job is kept by the server, and the\n"
     "       message says the command that gets it later\n"
     "   76  protocol error: the server sent something invalid\n"
-    "   77  permission denied: the job belongs to another user\n"
+    "   77  permission denied: the job belongs to another user; another\n"
+    "       user's usage (admins only)\n"
     "  130  interrupted (Ctrl-C); a submitted job keeps rendering\n";
 
 /* Whether d's argument is optional ("--wait-busy" or "--wait-busy=N"). */
@@ -353,6 +373,19 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_VERBOSE: o->verbose = 1; break;
     case O_MINE:    o->mine = 1; break;
     case O_LIMIT:   o->limit = (uint32_t)v; break;
+    case O_ALL:     o->all = 1; break;
+    case O_JOBS:    o->jobs = 1; break;
+    case O_SINCE:
+    case O_UNTIL: {
+        char why[160];
+        struct timespec ts;
+        clock_gettime(CLOCK_REALTIME, &ts);
+        if (cmd_usage_date(arg, (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000,
+                           d->id == O_SINCE ? &o->since_ms : &o->until_ms, why,
+                           sizeof why) < 0)
+            return usage_error("%s: %s", flag, why);
+        break;
+    }
     case O_USER:
         if (!*arg || strlen(arg) > PROTO_MAX_USER || proto_label_problem(arg))
             return usage_error("%s: expected a user name, got '%.40s'", flag, arg);
@@ -526,6 +559,10 @@ static int run(int argc, char **argv, seen *opts, const char **pos)
                            "not with job ids");
     if ((cmd == C_LIST || cmd == C_CANCEL) && o.mine && o.user)
         return usage_error("%s: --mine or --user, not both", commands[cmd].name);
+    if (cmd == C_USAGE && o.all && o.user)
+        return usage_error("usage: --all or --user, not both");
+    if (cmd == C_USAGE && o.since_ms && o.until_ms && o.until_ms <= o.since_ms)
+        return usage_error("usage: --until must be after --since");
     if (cmd == C_ADMIN && strcmp(o.args[0], "pause") && strcmp(o.args[0], "resume") &&
         strcmp(o.args[0], "drain") && strcmp(o.args[0], "undrain") &&
         strcmp(o.args[0], "info"))

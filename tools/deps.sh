@@ -8,7 +8,7 @@ set -eu
 
 PKGS="gcc make libc6-dev pkg-config libembree-dev libopenexr-dev openexr
 libjansson-dev libpng-dev zlib1g-dev libmodbus-dev libsystemd-dev libsqlite3-dev
-python3 mbpoll python3-pymodbus python3-serial-asyncio systemd valgrind"
+python3 mbpoll python3-pymodbus python3-serial-asyncio systemd valgrind sqlite3"
 PKGS="$PKGS $*"
 
 missing=""
