@@ -1232,6 +1232,13 @@ TEST(spec_end)
     free(copy);
 }
 
+/* Two string views with the same bytes (memcmp may not see a NULL view,
+ * even of length 0: UBSan says so). */
+static int view_eq(proto_str a, proto_str b)
+{
+    return a.len == b.len && (a.len == 0 || !memcmp(a.ptr, b.ptr, a.len));
+}
+
 /* Checks every field of a decoded job record against the expected one. */
 static int job_eq(const proto_job_info *a, const proto_job_info *b)
 {
@@ -1243,14 +1250,9 @@ static int job_eq(const proto_job_info *a, const proto_job_info *b)
            a->started_ms == b->started_ms &&
            a->finished_ms == b->finished_ms &&
            a->elapsed_ms == b->elapsed_ms && a->eta_ms == b->eta_ms &&
-           a->state == b->state && a->label.len == b->label.len &&
-           !memcmp(a->label.ptr, b->label.ptr, a->label.len) &&
-           a->scene_name.len == b->scene_name.len &&
-           !memcmp(a->scene_name.ptr, b->scene_name.ptr, a->scene_name.len) &&
-           a->message.len == b->message.len &&
-           !memcmp(a->message.ptr, b->message.ptr, a->message.len) &&
-           a->owner.len == b->owner.len &&
-           !memcmp(a->owner.ptr, b->owner.ptr, a->owner.len) &&
+           a->state == b->state && view_eq(a->label, b->label) &&
+           view_eq(a->scene_name, b->scene_name) &&
+           view_eq(a->message, b->message) && view_eq(a->owner, b->owner) &&
            a->owner_uid == b->owner_uid && a->owner_auth == b->owner_auth &&
            a->flags == b->flags;
 }
