@@ -80,6 +80,7 @@ static struct {
     .cv = PTHREAD_COND_INITIALIZER,
     .db_lock = PTHREAD_MUTEX_INITIALIZER,
     .wake_fd = -1,
+    .why = "the daemon did not start it",
 };
 
 static int64_t now_ms(void)
