@@ -187,6 +187,60 @@ assert (u[\"bob\"][\"jobs\"], u[\"bob\"][\"cancelled\"]) == (1, 1)'"
     # shellcheck disable=SC2086
     check "--user bob: bob only" sh -c "
         [ \"\$('$TESSERA' $AS_ADMIN --json usage --user bob | python3 -c 'import json,sys; print(*[json.loads(l)[\"user\"] for l in sys.stdin])')\" = bob ]"
+    # a client written from PROTOCOL.md 7.24/7.25 alone, with struct
+    check "PROTOCOL.md's layouts read the daemon's USAGE_REPLY" python3 -c "
+import socket, struct
+def frame(t, tag, p):
+    return struct.pack('<4sHHII', b'TSRP', t, 0, len(p), tag) + p
+def s16(b):
+    return struct.pack('<H', len(b)) + b
+def exact(c, n):
+    b = b''
+    while len(b) < n:
+        part = c.recv(n - len(b))
+        assert part, 'closed'
+        b += part
+    return b
+def read(c):
+    _, t, _, n, tag = struct.unpack('<4sHHII', exact(c, 16))
+    return t, tag, exact(c, n)
+def name(p, off):
+    (n,) = struct.unpack_from('<H', p, off)
+    return p[off + 2:off + 2 + n].decode(), off + 2 + n
+c = socket.socket(socket.AF_UNIX)
+c.connect('$D_SOCK')
+c.sendall(frame(0x01, 1, struct.pack('<HHH', 4, 4, 0) + s16(b'spec 1') + struct.pack('<I', 0)))
+t, tag, p = read(c)
+assert t == 0x41 and struct.unpack_from('<H', p)[0] == 4, (t, p)
+# alice's jobs in [12-01 13:00, 12-03 00:00): jobs 2 and 1
+c.sendall(frame(0x0c, 9, struct.pack('<IqqI', 1, 1764594000000, 1764720000000, 0) + s16(b'alice')))
+t, tag, p = read(c)
+assert (t, tag) == (0x4d, 9), (t, tag, p)
+flags, now, half, count = struct.unpack_from('<IqII', p)
+assert (flags, half, count) == (1, 0, 2), (flags, half, count)
+off, jobs = 20, []
+for i in range(count):
+    r = struct.unpack_from('<QqqqBQQQQQqB', p, off)
+    owner, off = name(p, off + 82)
+    jobs.append(r + (owner,))
+assert off == len(p)
+assert jobs[0] == (2, 1764676800000, 1764676801000, 1764680400000, 4, 600000, 50000000,
+                   10, 100000, 10240, 1001, 2, 'alice'), jobs[0]
+assert jobs[1][0] == 1 and jobs[1][4] == 3 and jobs[1][11] == 1, jobs[1]
+# every user's totals (empty user, an admin): bob's line
+c.sendall(frame(0x0c, 10, struct.pack('<IqqI', 0, 0, 0, 0) + s16(b'')))
+t, tag, p = read(c)
+assert (t, tag) == (0x4d, 10)
+flags, now, half, count = struct.unpack_from('<IqII', p)
+off, users = 20, {}
+for i in range(count):
+    r = struct.unpack_from('<IIIIQQQQQqqQIq', p, off)
+    user, off = name(p, off + 92)
+    users[user] = r
+assert off == len(p) and count == 4, users
+assert users['bob'] == (1, 0, 0, 1, 300000, 1, 3, 30, 300, 1764680000000,
+                        1764684000000, 0, 0, -1), users['bob']
+"
     # shellcheck disable=SC2086
     check "--user nobody-here: an empty report, exit 0" sh -c "
         '$TESSERA' $AS_ADMIN usage --user nobody-here 2>&1 | grep -q 'no usage recorded'"
