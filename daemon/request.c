@@ -4,7 +4,8 @@
  * against the type's limit before its payload is buffered), decoded, and
  * handled by the connection's state: HELLO in HANDSHAKE; PING, STATUS,
  * LIST, CANCEL, SET_PRIORITY and ADMIN here; SUBMIT and its DATA in
- * upload.c; ATTACH in stream.c; USAGE in usage.c. Replies go into the connection's output (conn.c).
+ * upload.c; ATTACH in stream.c; USAGE in usage.c. Replies go into the
+ * connection's output (conn.c).
  * Event loop thread only (server.c calls in; nothing here calls up).
  */
 #include <assert.h>
