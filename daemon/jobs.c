@@ -18,6 +18,7 @@
 #include "daemon/daemon.h"
 #include "daemon/ident.h"
 #include "daemon/jobs_int.h"
+#include "daemon/ledger.h"
 #include "daemon/log.h"
 #include "daemon/quota.h"
 #include "exrio/exrio.h"
@@ -232,6 +233,34 @@ void job_unblock(job *j)
     pthread_cond_broadcast(&J.work);
 }
 
+void job_account(job *j)
+{
+    acct_job r;
+    memset(&r, 0, sizeof r);
+    r.job_id = j->m.id;
+    r.submitted_ms = j->m.submitted_ms;
+    snprintf(r.owner, sizeof r.owner, "%s", j->m.owner);
+    r.uid = j->m.owner_uid;
+    snprintf(r.auth, sizeof r.auth, "%s", ident_auth_name(j->m.owner_auth));
+    r.started_ms = j->m.started_ms;
+    if (!job_active(j)) {
+        r.ended_ms = j->m.finished_ms > 0 ? j->m.finished_ms : jobs_now_ms();
+        snprintf(r.outcome, sizeof r.outcome, "%s", proto_state_name(j->m.state));
+    }
+    r.render_ms = j->m.render_ms;
+    r.rays = j->m.rays;
+    r.tiles = spool_tiles_count(j->tiles);
+    /* the pixels x samples of the tiles rendered: all of them, or that
+     * share of the image */
+    uint64_t all = (uint64_t)j->m.info.width * (uint64_t)j->m.info.height * j->m.spp;
+    r.pixel_samples = r.tiles >= j->ntiles ? all :
+        (uint64_t)((double)all * (double)r.tiles / (double)j->ntiles);
+    r.bytes = spool_tiles_bytes(j->tiles);
+    r.recorded_ms = jobs_now_ms();
+    j->accounted_ms = r.recorded_ms;
+    ledger_record(&r);
+}
+
 /* Called with J.lock held: moves j to a final state. The caller saves the
  * metadata after unlocking. */
 void job_finish(job *j, uint8_t state, const char *msg)
@@ -241,6 +270,7 @@ void job_finish(job *j, uint8_t state, const char *msg)
     j->m.finished_ms = jobs_now_ms();
     snprintf(j->m.message, sizeof j->m.message, "%s", msg ? msg : "");
     job_changed(j);
+    job_account(j);
 }
 
 /* An ended job keeps its tiles and record for the retention time, but no
@@ -414,6 +444,12 @@ int jobs_may_queue(const char *owner, proto_err *err)
 
 /* --- start and stop ---------------------------------------------------- */
 
+static int seed_one(void *ctx, const char *owner, double decayed_ms)
+{
+    sched_seed(owner, decayed_ms);
+    return 0;
+}
+
 int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, int urgent_fd,
                char *err, size_t errlen)
 {
@@ -431,6 +467,14 @@ int jobs_start(spool *sp, const jobs_config *cfg, int wake_fd, int urgent_fd,
         return -1;
     if (n)
         log_info("spool: %d jobs recovered", n);
+    /* an emptied spool gives no id the accounting has seen */
+    uint64_t seen = ledger_max_job_id();
+    if (seen && spool_next_id_floor(sp, seen + 1, err, errlen) < 0)
+        return -1;
+    /* fair share starts from the users' usage before this start */
+    pthread_mutex_lock(&J.lock);
+    ledger_decayed(jobs_now_ms(), cfg->fairshare_half_life_s, seed_one, NULL);
+    pthread_mutex_unlock(&J.lock);
     /* killed after its last tile, before it was marked done */
     for (job *j = J.head; j; j = j->next) {
         if (job_active(j) && spool_tiles_count(j->tiles) == j->ntiles) {
@@ -762,6 +806,11 @@ int jobs_expire(int64_t now_ms)
     for (job **p = &J.head; *p;) {
         job *j = *p;
         if (job_active(j) || j->loading || j->ninflight) {
+            /* a running job's usage reaches the accounting now and then,
+             * so a restart (and fair share after it) loses little */
+            if (j->m.state == PROTO_JOB_RUNNING &&
+                now_ms - j->accounted_ms >= JOBS_ACCOUNT_S * 1000)
+                job_account(j);
             p = &j->next;
             continue;
         }

@@ -49,6 +49,7 @@ struct job {
     int blocked;                /* BLOCKED: BLOCK_DISK or BLOCK_MEMORY */
     atomic_int abort;           /* cancelled or stopping: drop tiles now */
     pthread_mutex_t meta_lock;  /* orders meta.json writes */
+    int64_t accounted_ms;       /* when its accounting row was last queued */
     struct sched_user *user;    /* its owner's fair-share record (sched.c);
                                  * set when it enters the table */
     struct job *next;           /* table, in id order */
@@ -104,6 +105,10 @@ void job_finish(job *j, uint8_t state, const char *msg);
 /* An ended job's upload goes back to the spool; without J.lock, after the
  * final state was saved. */
 void job_drop_upload(const job *j);
+/* Queues j's accounting row as it is now (ledger.c writes it): at its
+ * start, every JOBS_ACCOUNT_S while it runs, at its end. With J.lock. */
+void job_account(job *j);
+#define JOBS_ACCOUNT_S 30
 
 /* --- sched.c ----------------------------------------------------------- */
 

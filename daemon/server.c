@@ -41,6 +41,7 @@
 #include "daemon/conn.h"
 #include "daemon/ident.h"
 #include "daemon/quota.h"
+#include "daemon/usage.h"
 #include "daemon/request.h"
 #include "daemon/stream.h"
 #include "daemon/upload.h"
@@ -483,6 +484,7 @@ static void do_reload(void)
     n.threads = S.cfg.threads;
     S.cfg = n;
     quota_configure(&n);
+    usage_configure(n.fairshare_half_life);
     request_configure(n.tile);
     access_configure(n.job_visibility);
     ident_configure(n.admin_group);     /* for connections from now on */
@@ -562,6 +564,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     conn_setup(S.ep);
     conn_configure(cfg->output_budget_mib);
     quota_configure(cfg);
+    usage_configure(cfg->fairshare_half_life);
     request_configure(cfg->tile);
     access_configure(cfg->job_visibility);
     ident_configure(cfg->admin_group);

@@ -403,6 +403,29 @@ uint64_t spool_next_id(spool *sp, char *err, size_t errlen)
     return id;
 }
 
+int spool_next_id_floor(spool *sp, uint64_t floor, char *err, size_t errlen)
+{
+    char p[PATH_MAX + 16], buf[32];
+    uint64_t id = 1;
+    int rc = 0;
+
+    pthread_mutex_lock(&sp->id_lock);
+    snprintf(p, sizeof p, "%s/next-id", sp->dir);
+    FILE *f = fopen(p, "r");
+    if (f) {
+        buf[0] = '\0';
+        if (fgets(buf, sizeof buf, f))
+            id = parse_id(buf);
+        fclose(f);
+    }
+    if (id < floor) {
+        int n = snprintf(buf, sizeof buf, "%" PRIu64 "\n", floor);
+        rc = replace_file(sp->dir, "next-id", buf, (size_t)n, err, errlen);
+    }
+    pthread_mutex_unlock(&sp->id_lock);
+    return rc;
+}
+
 /* The pooled file that best takes size bytes: the smallest at least as
  * large, else the largest. pool_lock held; -1 when the pool is empty. */
 static int pool_pick(const spool *sp, uint64_t size)
@@ -533,6 +556,7 @@ static char *meta_json(const spool_meta *m)
     json_object_set_new(o, "started_ms", json_integer(m->started_ms));
     json_object_set_new(o, "finished_ms", json_integer(m->finished_ms));
     json_object_set_new(o, "elapsed_ms", json_integer((json_int_t)m->elapsed_ms));
+    json_object_set_new(o, "render_ms", json_integer((json_int_t)m->render_ms));
     json_object_set_new(o, "width", json_integer(m->info.width));
     json_object_set_new(o, "height", json_integer(m->info.height));
     json_object_set_new(o, "tile_w", json_integer(m->info.tile_w));
@@ -609,6 +633,7 @@ static int meta_parse(const char *text, size_t n, spool_meta *m)
     m->started_ms = GETI("started_ms");
     m->finished_ms = GETI("finished_ms");
     m->elapsed_ms = (uint64_t)GETI("elapsed_ms");
+    m->render_ms = GETI("render_ms") > 0 ? (uint64_t)GETI("render_ms") : 0;
     m->info.width = (int)GETI("width");
     m->info.height = (int)GETI("height");
     m->info.tile_w = (int)GETI("tile_w");

@@ -50,6 +50,8 @@ typedef struct spool_meta {
     int64_t submitted_ms, started_ms, finished_ms;
     uint64_t elapsed_ms;            /* rendering time, summed over runs */
     uint64_t rays;                  /* summed over the tiles in the log */
+    uint64_t render_ms;             /* worker time of its tiles, summed
+                                     * (accounting; 0 in an older spool) */
     exrio_info info;                /* the output image */
     int32_t ov_width, ov_height, ov_spp, ov_depth;  /* as submitted */
     uint32_t spp, depth;            /* effective, after overrides */
@@ -77,6 +79,10 @@ const char *spool_dir(const spool *sp);
 /* A fresh job id (persisted before it is returned, so ids never repeat
  * across restarts). Returns 0 on failure (ids start at 1). */
 uint64_t spool_next_id(spool *sp, char *err, size_t errlen);
+
+/* Makes the next id at least floor (ids recorded elsewhere, such as the
+ * accounting database, are never given again). 0, or -1 with err. */
+int spool_next_id_floor(spool *sp, uint64_t floor, char *err, size_t errlen);
 
 /* An upload file under tmp/ for size bytes: returns an fd open for writing
  * at offset 0 and stores its path in path[len]; -1 on failure. The file

@@ -43,6 +43,7 @@ static int worker_begin_run(job *j)
                  j->m.info.height, j->m.spp,
                  j->ntiles - spool_tiles_count(j->tiles), j->ntiles);
         job_changed(j);
+        job_account(j);
     }
     return changed;
 }
@@ -272,6 +273,8 @@ void *worker_main(void *arg)
         j->inflight[t] = 0;
         j->ninflight--;
         sched_tile_end(j, tile_ms, rc == 0 && keep);
+        if (rc == 0 && keep)
+            j->m.render_ms += (uint64_t)(tile_ms + 0.5);
         J.busy--;
         int save = 0, done = 0;
         if (rc == SPOOL_FULL && job_active(j)) {

@@ -119,9 +119,12 @@ assert sorted(u) == sorted(['alice', 'bob', '$ME', '$OTHER_NAME']), sorted(u)
 a = u['alice']
 want = dict(uid=1001, jobs=3, done=1, failed=1, cancelled=0, render_ms=5400000,
             rays=1250000000, tiles=130, pixel_samples=1300000, bytes=1079296,
-            first_ms=1764590400000, last_ms=1764766800000, decayed_ms=None,
-            share_ppm=None)
+            first_ms=1764590400000, last_ms=1764766800000, decayed_ms=0)
 assert {k: a[k] for k in want} == want, a
+# fair share's figures (fairshare_half_life, a day by default): the rows are
+# a year old, 2^-365 of them is left, 0 ms when rounded; the shares of that
+# remainder still add up to the whole (each rounded to a ppm)
+assert abs(sum(x['share_ppm'] for x in u.values()) - 1000000) <= len(u), u
 b = u['bob']
 assert b['uid'] is None and b['jobs'] == 1 and b['cancelled'] == 1, b
 assert b['render_ms'] == 300000 and b['bytes'] == 300, b
@@ -238,8 +241,10 @@ for i in range(count):
     user, off = name(p, off + 92)
     users[user] = r
 assert off == len(p) and count == 4, users
-assert users['bob'] == (1, 0, 0, 1, 300000, 1, 3, 30, 300, 1764680000000,
-                        1764684000000, 0, 0, -1), users['bob']
+assert users['bob'][:12] == (1, 0, 0, 1, 300000, 1, 3, 30, 300, 1764680000000,
+                             1764684000000, 0), users['bob']
+assert 0 < users['bob'][12] < 1000000 and users['bob'][13] == -1, users['bob']
+assert half == 86400, half     # fairshare_half_life's default
 "
     # shellcheck disable=SC2086
     check "--user nobody-here: an empty report, exit 0" sh -c "
@@ -283,12 +288,30 @@ else
     echo "usage: SKIP: the views of another Unix user need root, useradd and runuser" >&2
 fi
 
-# TODO(integrator): once the daemon records jobs itself (ledger_record from
-# the job lifecycle), add here: submit a job (say `"$TESSERA" -q submit
-# scenes/tiny.json -o "$T_TMP/t.exr"`), stop_daemon, start_daemon, then
-# `"$TESSERA" --server "$D_SOCK" --json usage --jobs` shows that job with
-# render_ms > 0 and tiles equal to the job's tiles_total (from `tessera
-# --json status JOB` before the restart).
+# --- the daemon's own records: a job rendered here, then a restart ----------------
+j=$("$TESSERA" --server "$D_SOCK" submit scenes/fig3.json --width 160 --height 96 \
+    --tile 32 -o "$T_TMP/own.exr" -q --detach)
+check "a job of the daemon's own finishes" "$TESSERA" --server "$D_SOCK" -q wait "$j"
+ntiles=$("$TESSERA" --server "$D_SOCK" --json status "$j" | python3 -c \
+    'import json, sys; print(json.load(sys.stdin)["tiles_total"])')
+check "it has 5 x 3 tiles" [ "$ntiles" = 15 ]
+stop_daemon
+if ! start_daemon; then
+    fail "the daemon restarts"
+    finish usage
+    exit 1
+fi
+check "after the restart, usage --jobs has it: its tiles, render time, outcome, pixels x samples" sh -c "
+    '$TESSERA' --server '$D_SOCK' --json usage --jobs --limit 1000 | python3 -c '
+import json, sys
+rows = [json.loads(l) for l in sys.stdin]
+r = [x for x in rows if x[\"job\"] == $j]
+assert len(r) == 1, rows
+r = r[0]
+assert r[\"tiles\"] == 15 and r[\"outcome\"] == \"done\", r
+assert r[\"render_ms\"] > 0 and r[\"started_ms\"] > 0 and r[\"ended_ms\"] >= r[\"started_ms\"], r
+assert r[\"pixel_samples\"] == 160 * 96 * 4, r      # fig3 has 4 spp
+assert r[\"owner\"] == \"$(id -un)\" and r[\"auth\"] == \"unix\", r'"
 
 # --- a corrupt accounting.db: the daemon runs on, usage says why ----------------------
 stop_daemon
