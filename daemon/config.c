@@ -6,7 +6,9 @@
  * a setting is added in exactly one place. Values are checked here; what
  * they mean is up to the code that uses them.
  */
+#include <arpa/inet.h>
 #include <ctype.h>
+#include <netinet/in.h>
 #include <stdint.h>
 #include <errno.h>
 #include <stdio.h>
@@ -20,7 +22,7 @@
 #include "render/limits.h"
 #include "render/render.h"
 
-enum key_type { K_INT, K_I64, K_STR, K_LOGLEVEL, K_EMBREE };
+enum key_type { K_INT, K_I64, K_STR, K_LOGLEVEL, K_EMBREE, K_AUTH };
 
 typedef struct key {
     const char *name;
@@ -100,6 +102,16 @@ static const key keys[] = {
      "N", "Modbus connections at most"},
     {"embree_config", K_EMBREE, OFF(embree_config), SZ(embree_config), 0, 0, "",
      "STRING", "Embree device settings, e.g. isa=avx2 (\"\": the CPU's widest)"},
+    {"auth", K_AUTH, OFF(auth), 0, 0, 0, "munge, token",
+     "METHODS", "what TCP clients may authenticate with: munge, token, none"},
+    {"tls_cert", K_STR, OFF(tls_cert), SZ(tls_cert), 0, 0, "",
+     "FILE", "PEM certificate chain: with tls_key, TCP speaks TLS (1.2+)"},
+    {"tls_key", K_STR, OFF(tls_key), SZ(tls_key), 0, 0, "",
+     "FILE", "PEM private key of tls_cert"},
+    {"users_file", K_STR, OFF(users_file), SZ(users_file), 0, 0, "/etc/tessera/users",
+     "FILE", "token users (tesserad token create NAME)"},
+    {"munge_socket", K_STR, OFF(munge_socket), SZ(munge_socket), 0, 0, "",
+     "PATH", "munged's socket (\"\": libmunge's default)"},
 };
 
 #define NKEYS ((int)(sizeof keys / sizeof keys[0]))
@@ -167,6 +179,33 @@ static int set_value(config *c, const key *k, const char *v, char *err,
         }
         memcpy(p, v, strlen(v) + 1);
         return 0;
+    case K_AUTH: {
+        unsigned bits = 0;
+        const char *q = v;
+        while (*q) {
+            size_t n = strcspn(q, ", \t");
+            if (n == 5 && !strncmp(q, "munge", 5))
+                bits |= CONFIG_AUTH_MUNGE;
+            else if (n == 5 && !strncmp(q, "token", 5))
+                bits |= CONFIG_AUTH_TOKEN;
+            else if (n == 4 && !strncmp(q, "none", 4))
+                bits |= CONFIG_AUTH_NONE;
+            else if (n > 0) {
+                snprintf(err, errlen, "%s: unknown method '%.*s' (munge, token, none)",
+                         k->name, (int)(n > 32 ? 32 : n), q);
+                return -1;
+            }
+            q += n;
+            q += strspn(q, ", \t");
+        }
+        if (!bits) {
+            snprintf(err, errlen, "%s: expected one or more of munge, token, none "
+                     "(e.g. \"munge, token\")", k->name);
+            return -1;
+        }
+        *(unsigned *)p = bits;
+        return 0;
+    }
     case K_LOGLEVEL: {
         int lv = log_level_parse(v);
         if (lv < 0) {
@@ -214,6 +253,92 @@ static char *trim(char *s)
     return s;
 }
 
+int config_listen_is_loopback(const char *listen)
+{
+    char host[256];
+    const char *colon = strrchr(listen, ':');
+    size_t n = colon ? (size_t)(colon - listen) : strlen(listen);
+    if (n >= sizeof host)
+        return 0;
+    memcpy(host, listen, n);
+    host[n] = '\0';
+    if (n >= 2 && host[0] == '[' && host[n - 1] == ']') {
+        memmove(host, host + 1, n - 2);
+        host[n - 2] = '\0';
+    }
+    struct in_addr a4;
+    struct in6_addr a6;
+    if (!strcmp(host, "localhost"))
+        return 1;
+    if (inet_pton(AF_INET, host, &a4) == 1)
+        return (ntohl(a4.s_addr) >> 24) == 127;
+    if (inet_pton(AF_INET6, host, &a6) == 1)
+        return IN6_IS_ADDR_LOOPBACK(&a6) ||
+               (IN6_IS_ADDR_V4MAPPED(&a6) && a6.s6_addr[12] == 127);
+    return 0;
+}
+
+void config_auth_text(unsigned auth, char *buf, size_t n)
+{
+    snprintf(buf, n, "%s%s%s%s%s",
+             auth & CONFIG_AUTH_MUNGE ? "munge" : "",
+             (auth & CONFIG_AUTH_MUNGE) && (auth & ~CONFIG_AUTH_MUNGE & 7u) ? ", " : "",
+             auth & CONFIG_AUTH_TOKEN ? "token" : "",
+             (auth & CONFIG_AUTH_TOKEN) && (auth & CONFIG_AUTH_NONE) ? ", " : "",
+             auth & CONFIG_AUTH_NONE ? "none" : "");
+}
+
+static int key_index(const char *name)
+{
+    const key *k = find_key(name);
+    return k ? (int)(k - keys) : -1;
+}
+
+/* "FILE:LINE: " for the key that was set at line[key] of file name, or ""
+ * when it was not set there (line NULL: not read from a file). */
+static void where(char *b, size_t n, const int *line, const char *name,
+                  const char *keyname)
+{
+    int i = key_index(keyname);
+    if (line && i >= 0 && line[i] > 0)
+        snprintf(b, n, "%s:%d: ", name, line[i]);
+    else
+        b[0] = '\0';
+}
+
+/* config_check's rules; line[i] is the line of file name that set key i
+ * (0: not set there), or line is NULL. */
+static int check_combinations(const config *c, const int *line, const char *name,
+                              char *err, size_t errlen)
+{
+    char at[PATH_MAX + 16], also[PATH_MAX + 32] = "";
+    if ((c->auth & CONFIG_AUTH_NONE) && c->listen[0] &&
+        !config_listen_is_loopback(c->listen)) {
+        /* the line that allowed anonymous clients, or else the listen line */
+        int ia = key_index("auth"), il = key_index("listen");
+        where(at, sizeof at, line, name, line && line[ia] > 0 ? "auth" : "listen");
+        if (line && line[ia] > 0 && line[il] > 0)
+            snprintf(also, sizeof also, " (line %d)", line[il]);
+        snprintf(err, errlen, "%sauth: none (anonymous clients) is allowed only "
+                 "with a loopback listen address, and listen is '%s'%s; use munge "
+                 "or token, or listen on 127.0.0.1", at, c->listen, also);
+        return -1;
+    }
+    if (!c->tls_cert[0] != !c->tls_key[0]) {
+        where(at, sizeof at, line, name, c->tls_cert[0] ? "tls_cert" : "tls_key");
+        snprintf(err, errlen, "%s%s is set but %s is not: TLS needs both",
+                 at, c->tls_cert[0] ? "tls_cert" : "tls_key",
+                 c->tls_cert[0] ? "tls_key" : "tls_cert");
+        return -1;
+    }
+    return 0;
+}
+
+int config_check(const config *c, char *err, size_t errlen)
+{
+    return check_combinations(c, NULL, NULL, err, errlen);
+}
+
 /* A line holds any setting config_dump writes: the longest value (a
  * PATH_MAX path) quoted after the longest key, so that --print-config's
  * output loads again. */
@@ -225,7 +350,9 @@ static int config_read(config *c, FILE *f, const char *name, char *err,
 {
     char line[CONFIG_MAX_LINE], msg[512];
     int lineno = 0, rc = 0;
+    int line_of[NKEYS];         /* where each key was set (0: not here) */
 
+    memset(line_of, 0, sizeof line_of);
     while (fgets(line, sizeof line, f)) {
         lineno++;
         if (!strchr(line, '\n') && !feof(f)) {
@@ -256,11 +383,14 @@ static int config_read(config *c, FILE *f, const char *name, char *err,
             rc = -1;
             break;
         }
+        line_of[key_index(k)] = lineno;
     }
     if (rc == 0 && ferror(f)) {
         snprintf(err, errlen, "%s: read error", name);
         rc = -1;
     }
+    if (rc == 0)
+        rc = check_combinations(c, line_of, name, err, errlen);
     return rc;
 }
 
@@ -309,6 +439,12 @@ void config_dump(const config *c, FILE *f)
         case K_STR:
         case K_EMBREE: fprintf(f, "%s = \"%s\"\n", k->name, p); break;
         case K_LOGLEVEL: fprintf(f, "%s = %s\n", k->name, levels[*(const int *)p]); break;
+        case K_AUTH: {
+            char t[32];
+            config_auth_text(*(const unsigned *)p, t, sizeof t);
+            fprintf(f, "%s = \"%s\"\n", k->name, t);
+            break;
+        }
         }
     }
 }

@@ -37,7 +37,19 @@ typedef struct config {
     int modbus_writes;          /* 1: coils/registers may be written */
     int modbus_max_connections;
     char embree_config[RT_MAX_EMBREE_CONFIG + 1];  /* rtcNewDevice's string */
+    /* who a TCP client is (PROTOCOL.md 5.2, 9.1) */
+    unsigned auth;              /* CONFIG_AUTH_* bits: methods TCP accepts */
+    char tls_cert[PATH_MAX];    /* PEM chain; with tls_key, TCP is TLS */
+    char tls_key[PATH_MAX];     /* PEM private key */
+    char users_file[PATH_MAX];  /* token users (tokens.c) */
+    char munge_socket[108];     /* munged's socket; "": libmunge's default */
 } config;
+
+/* The `auth` key's methods, accepted on TCP (the Unix socket always knows
+ * its peer). */
+#define CONFIG_AUTH_NONE    1u  /* anonymous: loopback listeners only */
+#define CONFIG_AUTH_MUNGE   2u
+#define CONFIG_AUTH_TOKEN   4u  /* a bearer token, over TLS only */
 
 /* Fills c with the built-in defaults. */
 void config_defaults(config *c);
@@ -46,6 +58,19 @@ void config_defaults(config *c);
  * type and bounds. Returns 0, or -1 with err saying what was wrong. */
 int config_set(config *c, const char *key, const char *value,
                char *err, size_t errlen);
+
+/* Checks what no single key can: auth's none needs a listen address on
+ * loopback (or none at all), tls_cert and tls_key come together. Returns
+ * 0, or -1 with err saying what (config_load runs it for a file, with the
+ * file and line; main.c once more after the command line). */
+int config_check(const config *c, char *err, size_t errlen);
+
+/* Whether a listen setting (HOST:PORT) names a loopback address: 127/8,
+ * ::1, or "localhost"; names are not resolved. */
+int config_listen_is_loopback(const char *listen);
+
+/* "munge, token" for the CONFIG_AUTH_* bits (messages, --print-config). */
+void config_auth_text(unsigned auth, char *buf, size_t n);
 
 /* Reads "key = value" lines (# comments, blank lines) from path into c.
  * Errors name the file and line: "tesserad.conf:7: unknown key 'thread'".

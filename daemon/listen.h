@@ -15,4 +15,9 @@
 int listen_tcp(const char *spec, const char *what, char *bound, size_t boundlen,
                char *err, size_t errlen);
 
+/* Whether the listening socket fd is bound to a loopback address (so that
+ * anonymous clients can only be on this host). 0 for any other, or when
+ * the address cannot be read. */
+int listen_is_loopback(int fd);
+
 #endif

@@ -8,7 +8,8 @@ set -eu
 
 PKGS="gcc make libc6-dev pkg-config libembree-dev libopenexr-dev openexr
 libjansson-dev libpng-dev zlib1g-dev libmodbus-dev libsystemd-dev python3
-mbpoll python3-pymodbus python3-serial-asyncio systemd valgrind"
+mbpoll python3-pymodbus python3-serial-asyncio systemd valgrind
+munge libmunge-dev libssl-dev openssl"
 PKGS="$PKGS $*"
 
 missing=""
