@@ -39,6 +39,7 @@ LDFLAGS += $(SANFLAGS) -pthread
 LIBS_RENDER := -lembree3 -ljansson -lm
 LIBS_EXR    := -lOpenEXRCore-3_1 -lpng16 -lz -lm
 LIBS_SYSTEMD := -lsystemd
+LIBS_AUTH   := -lmunge -lssl -lcrypto
 
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
@@ -47,7 +48,8 @@ EXRIO_SRC  := exrio/exrio.c exrio/exrrle.c exrio/preview.c exrio/outfile.c
 DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/spool.c daemon/jobs.c daemon/server.c daemon/request.c \
               daemon/conn.c daemon/stream.c daemon/upload.c \
-              daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c
+              daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c \
+              daemon/auth.c daemon/tokens.c daemon/tokencmd.c daemon/tls.c
 PROTO_SRC  := proto/proto.c
 CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
               client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \
@@ -85,7 +87,7 @@ $(B)/libexrio.a: $(EXRIO_OBJ)
 	rm -f $@; ar rcs $@ $^
 
 $(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
-	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR) $(LIBS_SYSTEMD) -lmodbus
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR) $(LIBS_SYSTEMD) -lmodbus $(LIBS_AUTH)
 
 $(B)/tessera: $(CLIENT_OBJ) $(PROTO_OBJ) $(B)/libexrio.a
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)

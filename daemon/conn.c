@@ -1,8 +1,10 @@
 /*
  * conn.c -- client connections: the table of them, their identity (owner
  * and peer name), receiving bytes and passed descriptors, and the bounded
- * output queue with its epoll arming. What a connection's frames mean is
- * request.c's; when to read and close is the event loop's (server.c).
+ * output queue with its epoll arming, and TLS on TCP connections when it
+ * is configured (the session itself is tls.c's). What a connection's
+ * frames mean is request.c's; when to read and close is the event loop's
+ * (server.c).
  */
 #define _GNU_SOURCE     /* struct ucred */
 #include <arpa/inet.h>
@@ -19,6 +21,7 @@
 
 #include "daemon/conn.h"
 #include "daemon/log.h"
+#include "daemon/tls.h"
 
 static struct {
     int ep;
@@ -86,6 +89,8 @@ conn *conn_new(int fd, int is_unix, const char *owner, const char *peer,
     if (!is_unix) {
         int one = 1;
         setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+        if (tls_on())
+            c->tls_state = CONN_TLS_SNIFF;
     }
     c->armed = EPOLLIN;
     struct epoll_event ev = {.events = EPOLLIN, .data.ptr = c};
@@ -111,6 +116,7 @@ void conn_free(conn *c)
     C.n--;
     C.out_total -= proto_buf_size(&c->out);
     epoll_ctl(C.ep, EPOLL_CTL_DEL, c->fd, NULL);
+    tls_session_free(c->tls);
     close(c->fd);
     conn_close_fds(c->fds, c->nfds);
     proto_buf_free(&c->out);
@@ -181,8 +187,136 @@ uint8_t conn_state_shown(const conn *c, uint8_t state)
  * keeps for all connections together is the peer's fault: they are
  * closed and the connection ends (-2).
  */
+/* Advances c's TLS handshake: 0 once it is done, else -1 with errno
+ * EAGAIN (c->tls_wr_want says for what) or EPROTO (c->fail says why). */
+static int tls_step(conn *c)
+{
+    enum tls_rc rc = tls_handshake(c->tls);
+    c->tls_wr_want = 0;
+    switch (rc) {
+    case TLS_DONE:
+        c->tls_state = CONN_TLS_OPEN;
+        log_debug("%s: %s", c->peer, tls_version(c->tls));
+        return 0;
+    case TLS_WANT_READ:         /* EPOLLIN is armed through the handshake */
+        errno = EAGAIN;
+        return -1;
+    case TLS_WANT_WRITE:
+        c->tls_wr_want = EPOLLOUT;
+        errno = EAGAIN;
+        return -1;
+    default:
+        snprintf(c->fail, sizeof c->fail, "%s", rc == TLS_EOF ?
+                 "closed during the TLS handshake" : tls_why(c->tls));
+        errno = EPROTO;
+        return -1;
+    }
+}
+
+/*
+ * The first bytes on a TLS port. A TLS record's first byte is enough, and
+ * is only peeked at, for OpenSSL to read; bytes that may be the TSRP magic
+ * are taken (a peeked byte would wake epoll again and again while the
+ * rest does not come). Plain TSRP is answered in plain TSRP, so that a
+ * client without TLS learns why (exit 77), and anything else is closed.
+ * Returns 1 when the TLS handshake may start, else as conn_recv.
+ */
+static ssize_t sniff(conn *c)
+{
+    uint8_t b;
+    ssize_t r;
+    if (c->nsniffed == 0) {
+        if ((r = recv(c->fd, &b, 1, MSG_PEEK)) <= 0)
+            return r;
+        if (tls_sniff(&b, 1) == TLS_SNIFF_TLS) {
+            if (!(c->tls = tls_session_new(c->fd))) {
+                snprintf(c->fail, sizeof c->fail, "out of memory for TLS");
+                errno = EPROTO;
+                return -1;
+            }
+            c->tls_state = CONN_TLS_HANDSHAKE;
+            return 1;
+        }
+    }
+    r = recv(c->fd, c->sniffed + c->nsniffed, sizeof c->sniffed - c->nsniffed, 0);
+    if (r <= 0)
+        return r;
+    c->nsniffed += (uint8_t)r;
+    switch (tls_sniff(c->sniffed, c->nsniffed)) {
+    case TLS_SNIFF_MORE:
+        errno = EAGAIN;
+        return -1;
+    case TLS_SNIFF_TSRP:
+        c->tls_state = CONN_PLAIN;
+        conn_fatal(c, 0, PROTO_E_AUTH, "this port speaks TLS: connect with tessera "
+                   "--tls (and --ca FILE with the CA of the server's certificate, "
+                   "or --ca sha256:FINGERPRINT); see tessera(1)");
+        log_info("%s: plain TSRP on the TLS port: refused", c->peer);
+        return -2;
+    default:
+        snprintf(c->fail, sizeof c->fail, "neither TLS nor TSRP on the TLS port");
+        errno = EPROTO;
+        return -1;
+    }
+}
+
+/* SSL_read into c->rbuf, as conn_recv. */
+static ssize_t tls_recv(conn *c)
+{
+    size_t got = 0;
+    c->tls_rd_want = 0;
+    switch (tls_read(c->tls, c->rbuf + c->rlen, c->rcap - c->rlen, &got)) {
+    case TLS_DONE:
+        return (ssize_t)got;
+    case TLS_WANT_READ:
+        errno = EAGAIN;
+        return -1;
+    case TLS_WANT_WRITE:
+        c->tls_rd_want = EPOLLOUT;
+        errno = EAGAIN;
+        return -1;
+    case TLS_EOF:
+        return 0;
+    default:
+        snprintf(c->fail, sizeof c->fail, "%s", tls_why(c->tls));
+        errno = EPROTO;
+        return -1;
+    }
+}
+
+int conn_rx_pending(const conn *c)
+{
+    return c->tls_state == CONN_TLS_OPEN && tls_pending(c->tls);
+}
+
+int conn_is_tls(const conn *c)
+{
+    return c->tls_state == CONN_TLS_OPEN;
+}
+
+int conn_tls_handshaking(const conn *c)
+{
+    return c->tls_state == CONN_TLS_SNIFF || c->tls_state == CONN_TLS_HANDSHAKE;
+}
+
+void conn_half_close(conn *c)
+{
+    if (c->tls_state == CONN_TLS_OPEN)
+        tls_close_notify(c->tls);
+    shutdown(c->fd, SHUT_WR);
+}
+
 ssize_t conn_recv(conn *c)
 {
+    if (c->tls_state == CONN_TLS_SNIFF) {
+        ssize_t r = sniff(c);
+        if (r != 1)
+            return r;           /* closed, waiting, refused or failed */
+    }
+    if (c->tls_state == CONN_TLS_HANDSHAKE && tls_step(c) < 0)
+        return -1;
+    if (c->tls_state == CONN_TLS_OPEN)
+        return tls_recv(c);
     if (!c->is_unix)
         return recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
     union {
@@ -254,8 +388,10 @@ int conn_stream_room(const conn *c)
  * pending. */
 static void arm(conn *c)
 {
-    int want = (c->drain_ms || conn_reading(c) ? EPOLLIN : 0) |
-               (proto_buf_size(&c->out) > 0 ? EPOLLOUT : 0);
+    int handshaking = conn_tls_handshaking(c);
+    int want = (c->drain_ms || conn_reading(c) || handshaking ? EPOLLIN : 0) |
+               (proto_buf_size(&c->out) > 0 && !handshaking ? EPOLLOUT : 0) |
+               (int)(c->tls_rd_want | c->tls_wr_want);
     if (want == c->armed)
         return;
     struct epoll_event ev = {.events = (uint32_t)want, .data.ptr = c};
@@ -267,11 +403,44 @@ static void arm(conn *c)
  * above the mmap threshold server.c sets, to the system). */
 #define IDLE_BUF_KEEP   (64u * 1024u)
 
+/* Writes c's output through TLS; 1 when the connection is dead. */
+static int tls_send(conn *c)
+{
+    c->tls_wr_want = 0;
+    while (proto_buf_size(&c->out) > 0) {
+        size_t put = 0;
+        enum tls_rc rc = tls_write(c->tls, proto_buf_pending(&c->out),
+                                   proto_buf_size(&c->out), &put);
+        if (rc == TLS_DONE) {
+            proto_buf_consume(&c->out, put);
+            c->stall_written += put;
+            continue;
+        }
+        if (rc == TLS_WANT_READ)
+            c->tls_wr_want = EPOLLIN;
+        if (rc == TLS_WANT_READ || rc == TLS_WANT_WRITE)
+            return 0;
+        snprintf(c->fail, sizeof c->fail, "%s", rc == TLS_EOF ?
+                 "the peer closed" : tls_why(c->tls));
+        return 1;
+    }
+    return 0;
+}
+
 int conn_flush(conn *c)
 {
     size_t before = proto_buf_size(&c->out);
     int dead = 0;
-    while (proto_buf_size(&c->out) > 0) {
+    if (c->tls_state == CONN_TLS_HANDSHAKE && c->tls_wr_want &&
+        tls_step(c) < 0 && errno != EAGAIN)
+        return -1;
+    if (conn_tls_handshaking(c)) {
+        arm(c);                 /* nothing is written before the handshake */
+        return 0;
+    }
+    if (c->tls_state == CONN_TLS_OPEN)
+        dead = tls_send(c);
+    while (c->tls_state != CONN_TLS_OPEN && proto_buf_size(&c->out) > 0) {
         ssize_t w = send(c->fd, proto_buf_pending(&c->out),
                          proto_buf_size(&c->out), MSG_NOSIGNAL);
         if (w < 0) {

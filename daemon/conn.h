@@ -17,9 +17,14 @@
 #include "daemon/ident.h"
 #include "daemon/jobs.h"
 #include "daemon/spool.h"
+#include "daemon/tls.h"
 #include "proto/proto.h"
 
 enum conn_state { C_HANDSHAKE, C_READY, C_UPLOAD };
+
+/* TLS on a TCP connection (PROTOCOL.md 2): the first byte is looked at
+ * (TLS, plain TSRP, or neither), then the handshake, then frames. */
+enum conn_tls { CONN_PLAIN, CONN_TLS_SNIFF, CONN_TLS_HANDSHAKE, CONN_TLS_OPEN };
 
 /* A connection-cap key: a user name, or "tcp:" and an IPv6 address. */
 #define CONN_OWNER_MAX (PROTO_MAX_USER + 8)
@@ -84,6 +89,16 @@ typedef struct conn {
     uint64_t tx_queued;         /* bytes ever queued for output */
     int again;                  /* the event loop pumps it again at once */
     int64_t upload_start_ms;    /* READY sent */
+    /* TLS (a TCP listener with tls_cert and tls_key) */
+    tls_session *tls;
+    uint8_t tls_state;          /* enum conn_tls */
+    uint8_t nsniffed;
+    uint8_t sniffed[4];         /* the first bytes, while they may be TSRP */
+    uint32_t tls_rd_want;       /* epoll events a blocked TLS read waits for */
+    uint32_t tls_wr_want;       /* ... a blocked TLS write (or handshake) */
+    int rx_again;               /* TLS holds input that epoll cannot see:
+                                 * the event loop reads again */
+    char fail[160];             /* why the connection broke, for the log */
     struct conn *next;
 } conn;
 
@@ -127,9 +142,24 @@ void conn_close_fds(const int *fds, uint32_t n);
 /* --- input ----------------------------------------------------------- */
 
 /* recv into c->rbuf (and, on the Unix socket, the descriptors passed with
- * it, SCM_RIGHTS). Returns what recv returns, or -2 after queueing a fatal
- * error (the peer passed descriptors it may not). */
+ * it, SCM_RIGHTS); on a TLS connection first the TLS handshake, then
+ * SSL_read. Returns what recv returns (-1 with errno EAGAIN: wait for the
+ * next event; EPROTO: close, c->fail says why), or -2 after queueing a
+ * fatal error (the peer passed descriptors it may not, or spoke plain
+ * TSRP to a TLS port). */
 ssize_t conn_recv(conn *c);
+
+/* Whether c's TLS session holds input epoll does not report (read again
+ * without waiting), or c->tls_rd_want says a read waits for EPOLLOUT. */
+int conn_rx_pending(const conn *c);
+
+/* Whether c has TLS and its handshake is done / not done yet. */
+int conn_is_tls(const conn *c);
+int conn_tls_handshaking(const conn *c);
+
+/* Ends c's sending side after its last output: TLS close_notify, then
+ * shutdown(SHUT_WR). */
+void conn_half_close(conn *c);
 
 /* --- output ---------------------------------------------------------- */
 

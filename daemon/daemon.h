@@ -17,4 +17,7 @@
 /* `tesserad render`: the one-shot renderer (oneshot.c). */
 int oneshot_main(int argc, char **argv);
 
+/* `tesserad token`: token users in the users file (tokencmd.c). */
+int tokencmd_main(int argc, char **argv);
+
 #endif

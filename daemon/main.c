@@ -3,6 +3,7 @@
  *
  *   tesserad [--config FILE] [--KEY VALUE ...]   serve jobs (server.c)
  *   tesserad render SCENE -o OUT.exr [...]       render one frame (oneshot.c)
+ *   tesserad token create|revoke|list [...]      token users (tokencmd.c)
  *
  * Settings come from the built-in defaults, then the config file, then the
  * command line; every config key is also a flag (config.c's table).
@@ -28,6 +29,7 @@ static void usage(FILE *f)
     fprintf(f,
 "usage: tesserad [--config FILE] [options]     serve render jobs\n"
 "       tesserad render SCENE.json -o OUT.exr   render one frame to a file\n"
+"       tesserad token create|revoke|list ...   token users (tesserad token --help)\n"
 "       tesserad --version [--embree-config S] | --help\n"
 "\n"
 "Serving options (each is also a config file key, with '_' for '-'):\n"
@@ -119,6 +121,8 @@ static int build_config(config *c, int *print, char *err, size_t errlen)
             exit(0);
         }
     }
+    if (config_check(c, err, errlen) < 0)
+        goto out;
     rc = 0;
 out:
     free(opts);
@@ -168,6 +172,8 @@ int main(int argc, char **argv)
     (void)prctl(PR_SET_THP_DISABLE, 1, 0, 0, 0);
     if (argc >= 2 && !strcmp(argv[1], "render"))
         return oneshot_main(argc - 1, argv + 1);
+    if (argc >= 2 && !strcmp(argv[1], "token"))
+        return tokencmd_main(argc - 1, argv + 1);
     if (argc >= 2 && (!strcmp(argv[1], "--version") || !strcmp(argv[1], "-V")))
         return version(argc - 1, argv + 1);
     g_argc = argc;

@@ -2,7 +2,8 @@
  * request.c -- what a connection's frames mean: the frames are cut out of
  * its receive buffer (a header is read whole and its length checked
  * against the type's limit before its payload is buffered), decoded, and
- * handled by the connection's state: HELLO in HANDSHAKE; PING, STATUS,
+ * handled by the connection's state: HELLO in HANDSHAKE (who the client
+ * is: auth.c); PING, STATUS,
  * LIST, CANCEL and SET_PRIORITY here; SUBMIT and its DATA in upload.c;
  * ATTACH in stream.c. Replies go into the connection's output (conn.c).
  * Event loop thread only (server.c calls in; nothing here calls up).
@@ -13,6 +14,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "daemon/auth.h"
 #include "daemon/conn.h"
 #include "daemon/log.h"
 #include "daemon/request.h"
@@ -23,11 +25,13 @@
 
 static struct {
     int tile;                   /* SUBMIT's default tile side */
-} R = {.tile = (int)PROTO_DEFAULT_TILE};
+    int max_per_owner;          /* connections of one user */
+} R = {.tile = (int)PROTO_DEFAULT_TILE, .max_per_owner = PROTO_MAX_CONNECTIONS_PER_OWNER};
 
-void request_configure(int tile)
+void request_configure(int tile, int max_connections_per_owner)
 {
     R.tile = tile;
+    R.max_per_owner = max_connections_per_owner;
 }
 
 typedef struct list_ctx {
@@ -160,29 +164,47 @@ static void on_request(conn *c, const proto_msg *m)
     }
 }
 
+/* HELLO, checked in the order of PROTOCOL.md 5.2 (the codec checked the
+ * payload): a version in common, who the client is (auth.c), the user's
+ * connections. Every refusal is fatal. */
 static void on_hello(conn *c, const proto_msg *m)
 {
     const proto_hello *h = &m->u.hello;
+    proto_err err;
     if (h->min_version > PROTO_VERSION || h->max_version < PROTO_VERSION_MIN) {
         char msg[160];
         snprintf(msg, sizeof msg, "this server speaks protocol versions %d to %d; "
                  "the client offered %u to %u", PROTO_VERSION_MIN, PROTO_VERSION,
                  h->min_version, h->max_version);
-        conn_send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
-        c->closing = 1;
+        conn_fatal(c, m->tag, PROTO_E_VERSION, msg);
         return;
     }
-    if (h->auth_method != PROTO_AUTH_NONE || h->credentials.len != 0) {
-        conn_send_error(c, m->tag, 0, PROTO_E_AUTH, h->auth_method != PROTO_AUTH_NONE ?
-                   "no authentication method is enabled on this server; use "
-                   "method 0 (none)" : "method 0 (none) takes no credentials");
-        c->closing = 1;
+    uint16_t version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
+    enum auth_transport t = c->is_unix ? AUTH_UNIX : conn_is_tls(c) ? AUTH_TLS : AUTH_TCP;
+    ident who = c->who;
+    if (auth_hello(h, version, t, &who, &err) < 0) {
+        /* the message names no credential: it may go to the log */
+        log_info("%s: authentication refused: %s", c->peer, err.msg);
+        err.fatal = 1;
+        conn_send_err(c, m->tag, 0, &err);
         return;
     }
-    if (!c->is_unix)
-        ident_anonymous(&c->who);
+    if (!c->is_unix) {
+        /* from now on the connection counts as its user's, not its
+         * address's (connections per owner, PROTOCOL.md 10) */
+        int mine = conn_count_owner(who.user);
+        if (mine >= R.max_per_owner) {
+            char msg[160];
+            snprintf(msg, sizeof msg, "too many connections of %s (%d); close some "
+                     "or try again later", who.user, mine);
+            conn_fatal(c, m->tag, PROTO_E_BUSY, msg);
+            return;
+        }
+        snprintf(c->owner, sizeof c->owner, "%s", who.user);
+    }
+    c->who = who;
     proto_msg r = {.type = PROTO_HELLO_OK, .tag = m->tag};
-    c->version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
+    c->version = version;
     r.u.hello_ok.version = c->version;
     char sw[PROTO_MAX_SOFTWARE];
     snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
@@ -193,7 +215,12 @@ static void on_hello(conn *c, const proto_msg *m)
     r.u.hello_ok.flags = c->who.admin ? PROTO_HELLO_ADMIN : 0;
     conn_send(c, &r);
     c->state = C_READY;
-    log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
+    if (c->is_unix)
+        log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
+    else
+        log_debug("%s: %shello as %s (%s%s), %.*s", c->peer, t == AUTH_TLS ? "TLS, " : "",
+                 c->who.user, ident_auth_name(c->who.auth),
+                 c->who.admin ? ", admin" : "", (int)h->software.len, h->software.ptr);
 }
 
 /* Handles one decoded frame according to the connection's state. */

@@ -7,8 +7,11 @@
 
 #include "daemon/conn.h"
 
-/* The default tile side for a SUBMIT that leaves it 0 (config "tile"). */
-void request_configure(int tile);
+/* The default tile side for a SUBMIT that leaves it 0 (config "tile"),
+ * and the connections one user may hold (config
+ * max_connections_per_owner; checked again at HELLO, once a TCP client's
+ * user is known). */
+void request_configure(int tile, int max_connections_per_owner);
 
 /* Takes every whole frame out of c's receive buffer and handles it; stops
  * early once c is closing. */

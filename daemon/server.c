@@ -36,6 +36,7 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include "daemon/auth.h"
 #include "daemon/conn.h"
 #include "daemon/request.h"
 #include "daemon/stream.h"
@@ -47,6 +48,8 @@
 #include "daemon/modbus.h"
 #include "daemon/notify.h"
 #include "daemon/server.h"
+#include "daemon/tls.h"
+#include "daemon/tokens.h"
 #include "proto/proto.h"
 #include "render/render.h"
 
@@ -68,6 +71,7 @@ static struct {
     int wake_armed;             /* wake_fd is in the epoll set */
     int64_t wake_rearm_ms;      /* when to put it back */
     int tcp_fd, unix_fd;
+    int tcp_loopback;           /* tcp_fd is bound to a loopback address */
     int modbus_fd;              /* passed by systemd, or -1 */
     int stopping;
     int trim;                   /* memory was freed: give it back */
@@ -86,7 +90,7 @@ static void conn_close(conn *c, const char *why);
 static void conn_pump(conn *c, int64_t now)
 {
     if (conn_flush(c) < 0) {
-        conn_close(c, "write failed");
+        conn_close(c, c->fail[0] ? c->fail : "write failed");
         return;
     }
     if (!c->closing && !c->drain_ms && c->rlen >= PROTO_HEADER_SIZE &&
@@ -119,8 +123,13 @@ static void conn_pump(conn *c, int64_t now)
     } else if (c->closing && proto_buf_size(&c->out) == 0 && !c->drain_ms) {
         /* half-close and keep reading a moment: closing with unread input
          * would reset the connection and could destroy the ERROR in flight */
-        shutdown(c->fd, SHUT_WR);
+        conn_half_close(c);
         c->drain_ms = now;
+    } else if (!c->closing && !c->drain_ms && conn_reading(c) && conn_rx_pending(c)) {
+        /* TLS took more than one read's worth from the socket: epoll
+         * will not say so, the loop reads again at once */
+        c->rx_again = 1;
+        S.again = 1;
     }
 }
 
@@ -176,7 +185,7 @@ static void conn_readable(conn *c)
                 continue;
             if (errno == EAGAIN || errno == EWOULDBLOCK)
                 break;
-            conn_close(c, "read failed");
+            conn_close(c, c->fail[0] ? c->fail : "read failed");
             return;
         }
         c->rlen += (size_t)r;
@@ -330,6 +339,12 @@ static void on_tick(int64_t now)
             conn_close(c, "the peer stopped reading (no write progress)");
             continue;
         }
+        if (conn_tls_handshaking(c) &&
+            now - c->created_ms > (int64_t)S.cfg.handshake_timeout * 1000) {
+            /* no TSRP can reach it yet: the ERROR would not be TLS */
+            conn_close(c, "no TLS handshake in time");
+            continue;
+        }
         if (!c->closing && c->state == C_HANDSHAKE &&
             now - c->created_ms > (int64_t)S.cfg.handshake_timeout * 1000) {
             log_debug("%s: no HELLO in time", c->peer);
@@ -425,6 +440,23 @@ static jobs_config jobs_cfg_of(const config *c)
     return jc;
 }
 
+/* Why the TCP listener cannot serve cfg's auth policy, or NULL: anonymous
+ * clients only where only this host can connect. */
+static const char *auth_refusal(const config *cfg)
+{
+    if ((cfg->auth & CONFIG_AUTH_NONE) && S.tcp_fd >= 0 && !S.tcp_loopback)
+        return "auth: none (anonymous clients) is allowed only on a loopback "
+               "listener, and the TCP socket is bound to another address";
+    return NULL;
+}
+
+/* Hands the identity settings to the files that use them. */
+static void auth_apply(const config *cfg)
+{
+    auth_configure(cfg->auth, cfg->munge_socket, tls_on());
+    tokens_configure(cfg->users_file);
+}
+
 static void do_reload(void)
 {
     char err[512];
@@ -436,6 +468,14 @@ static void do_reload(void)
         return;
     }
     if (S.reload(&n, err, sizeof err) < 0) {
+        log_warnx("reload failed, keeping the running configuration: %s", err);
+        notify_reloaded(err);
+        return;
+    }
+    const char *why = auth_refusal(&n);
+    if (why || tls_configure(n.tls_cert, n.tls_key, err, sizeof err) < 0) {
+        if (why)
+            snprintf(err, sizeof err, "%s", why);
         log_warnx("reload failed, keeping the running configuration: %s", err);
         notify_reloaded(err);
         return;
@@ -452,7 +492,8 @@ static void do_reload(void)
     snprintf(n.spool, sizeof n.spool, "%s", S.cfg.spool);
     n.threads = S.cfg.threads;
     S.cfg = n;
-    request_configure(n.tile);
+    request_configure(n.tile, n.max_connections_per_owner);
+    auth_apply(&n);
     conn_configure(n.output_budget_mib);
     log_set_level((enum log_level)n.log_level);
     jobs_config jc = jobs_cfg_of(&n);
@@ -507,6 +548,13 @@ int server_run(const config *cfg, server_reload_fn reload)
         fatalx(EX_UNAVAILABLE, "%s", err);
     if (S.tcp_fd < 0 && S.unix_fd < 0)
         fatalx(EX_USAGE, "nothing to listen on: set listen or socket");
+    S.tcp_loopback = S.tcp_fd >= 0 && listen_is_loopback(S.tcp_fd);
+    const char *why = auth_refusal(cfg);
+    if (why)
+        fatalx(EX_USAGE, "%s (%s)", why, bound);
+    if (tls_configure(cfg->tls_cert, cfg->tls_key, err, sizeof err) < 0)
+        fatalx(EX_USAGE, "%s", err);
+    auth_apply(cfg);
 
     sigset_t mask;
     sigemptyset(&mask);
@@ -525,7 +573,7 @@ int server_run(const config *cfg, server_reload_fn reload)
         fatalx(EX_OSERR, "cannot set up the event loop: %s", strerror(errno));
     conn_setup(S.ep);
     conn_configure(cfg->output_budget_mib);
-    request_configure(cfg->tile);
+    request_configure(cfg->tile, cfg->max_connections_per_owner);
 
     rt_error rerr;
     if (rt_device_init(cfg->embree_config, &rerr) < 0)
@@ -544,8 +592,13 @@ int server_run(const config *cfg, server_reload_fn reload)
         ep_add(S.sig_fd, &TAG_SIG) < 0)
         fatalx(EX_OSERR, "epoll: %s", strerror(errno));
 
-    log_info("tesserad ready: %s%s%s%s, spool %s, %d workers, embree isa %s",
-             bound[0] ? "tcp " : "", bound,
+    char methods[32], tcp_info[80] = "";
+    config_auth_text(cfg->auth, methods, sizeof methods);
+    if (bound[0])
+        snprintf(tcp_info, sizeof tcp_info, " (%sauth %s)", tls_on() ? "TLS, " : "",
+                 methods);
+    log_info("tesserad ready: %s%s%s%s%s, spool %s, %d workers, embree isa %s",
+             bound[0] ? "tcp " : "", bound, tcp_info,
              unix_shown[0] ? (bound[0] ? ", unix " : "unix ") : "",
              unix_shown, cfg->spool, jc.workers, rt_device_isa());
     /* the one line scripts and tests wait for: where to connect */
@@ -600,7 +653,8 @@ int server_run(const config *cfg, server_reload_fn reload)
                 /* c may have been closed by an earlier event of this batch */
                 if (!conn_is_live(c))
                     continue;
-                if (evs[i].events & (EPOLLIN | EPOLLHUP | EPOLLERR))
+                if ((evs[i].events & (EPOLLIN | EPOLLHUP | EPOLLERR)) ||
+                    ((evs[i].events & EPOLLOUT) && c->tls_rd_want))
                     conn_readable(c);
                 else if (evs[i].events & EPOLLOUT)
                     conn_pump(c, jobs_now_ms());
@@ -612,8 +666,12 @@ int server_run(const config *cfg, server_reload_fn reload)
             S.again = 0;
             for (conn *c = conn_first(), *cn; c; c = cn) {
                 cn = c->next;
-                if (c->again)
+                if (c->rx_again) {
+                    c->rx_again = 0;
+                    conn_readable(c);   /* pumps too */
+                } else if (c->again) {
                     conn_pump(c, now);
+                }
             }
         }
         if (!S.wake_armed && now >= S.wake_rearm_ms)
@@ -660,6 +718,7 @@ int server_run(const config *cfg, server_reload_fn reload)
     close(S.sig_fd);
     spool_close(S.sp);
     stream_fini();
+    tls_fini();
     log_info("tesserad stopped");
     return status;
 }

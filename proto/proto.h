@@ -143,6 +143,11 @@ _Static_assert(PROTO_DEFAULT_COMPRESSION == PROTO_COMPRESS_RLE,
 #define PROTO_AUTH_TOKEN        2   /* version 4: a bearer token, TLS only */
 #define PROTO_AUTH_MAX          2
 
+/* The payload of a munge credential made for Tessera (PROTOCOL.md 5.2):
+ * a credential with any other payload was made for another service and
+ * is refused. */
+#define PROTO_MUNGE_PAYLOAD     "tessera"
+
 /* How an owner was identified (HELLO_OK.auth, proto_job_info.owner_auth):
  * version 4. */
 enum proto_owner_auth {
