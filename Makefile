@@ -51,10 +51,10 @@ DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c \
               daemon/auth.c daemon/tokens.c daemon/tokencmd.c daemon/tls.c
 PROTO_SRC  := proto/proto.c
-CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
+CLIENT_SRC := client/auth.c client/backoff.c client/client.c client/cmd_fetch.c \
               client/cmd_jobs.c client/cmd_submit.c client/cmd_wait.c \
-              client/main.c client/net.c client/output.c client/scene.c \
-              client/stream.c client/ui.c
+              client/cmd_whoami.c client/main.c client/net.c client/output.c \
+              client/scene.c client/stream.c client/tls.c client/ui.c
 TOOLS_SRC  := tools/mkmesh.c
 
 UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool
@@ -90,7 +90,7 @@ $(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR) $(LIBS_SYSTEMD) -lmodbus $(LIBS_AUTH)
 
 $(B)/tessera: $(CLIENT_OBJ) $(PROTO_OBJ) $(B)/libexrio.a
-	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR) $(LIBS_AUTH)
 
 $(B)/mkmesh: $(B)/tools/mkmesh.o $(B)/render/meshfile.o
 	$(CC) $(LDFLAGS) -o $@ $^ -lm

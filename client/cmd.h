@@ -26,6 +26,10 @@ typedef struct client_opts {
     int64_t wait_busy_ms;           /* --wait-busy, --no-wait-busy */
     int64_t reconnect_ms;           /* --reconnect */
     int server_timeout_ms;          /* --server-timeout */
+    int auth, auth_given;           /* --auth: PROTO_AUTH_* or AUTH_AUTO */
+    int tls;                        /* --tls (or --ca) */
+    const char *ca;                 /* --ca */
+    int force_tcp;                  /* --tcp */
     const char *args[2];            /* positional arguments */
     int nargs;
 } client_opts;
@@ -48,5 +52,6 @@ int cmd_jobs_cancel(const client_opts *o, const net_addr *a);
 int cmd_jobs_priority(const client_opts *o, const net_addr *a);
 int cmd_wait(const client_opts *o, const net_addr *a);
 int cmd_fetch(const client_opts *o, const net_addr *a);
+int cmd_whoami(const client_opts *o, const net_addr *a);
 
 #endif

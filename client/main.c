@@ -16,12 +16,14 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "client/auth.h"
 #include "client/cmd.h"
+#include "client/tls.h"
 #include "client/ui.h"
 #include "exrio/exrio.h"
 
 enum cmd { C_SUBMIT, C_STATUS, C_LIST, C_WAIT, C_CANCEL, C_PRIORITY, C_FETCH,
-           C_HELP, NCMDS };
+           C_WHOAMI, C_HELP, NCMDS };
 
 typedef struct command {
     const char *name;
@@ -61,13 +63,19 @@ static const command commands[NCMDS] = {
         "Works while the job renders, after it finished and after the daemon\n"
         "restarted. The file is written as OUT.exr.tmp.PID and renamed when\n"
         "complete (a device or FIFO is written into; - is standard output).\n"},
+    [C_WHOAMI] = {"whoami", 0, cmd_whoami, "", "who the server takes you for",
+        "Connects as every command does and prints the user the server\n"
+        "identified (name, uid, how: unix, munge, token or none, admin or not)\n"
+        "and the connection (Unix socket, TCP, TLS). With --json, one object:\n"
+        "{\"user\", \"uid\", \"auth\", \"admin\", \"transport\", \"server\", ...}.\n"},
     [C_HELP] = {"help", -1, NULL, "[COMMAND]", "this help, or a command's", ""},
 };
 
 enum opt_id { O_SERVER, O_JSON, O_QUIET, O_HELP, O_VERSION, O_OUTPUT, O_SPP,
               O_WIDTH, O_HEIGHT, O_DEPTH, O_PRIORITY, O_LABEL, O_TILE, O_FLOAT,
               O_HALF, O_COMPRESSION, O_DETACH, O_STATE, O_PREVIEW, O_WAIT_BUSY,
-              O_NO_WAIT_BUSY, O_SERVER_TIMEOUT, O_RECONNECT, O_VERBOSE };
+              O_NO_WAIT_BUSY, O_SERVER_TIMEOUT, O_RECONNECT, O_VERBOSE, O_AUTH,
+              O_TLS, O_CA, O_TCP };
 
 #define MAX_WAIT_S  86400       /* bound of the time options: a day */
 
@@ -99,6 +107,13 @@ static const option_def options[] = {
      "a busy server is an error at once (--wait-busy=0)"},
     {"server-timeout", 0, "SECONDS", 0, MAX_WAIT_S, ALL_CMDS, O_SERVER_TIMEOUT,
      "a server silent for SECONDS is gone (20; 0: never)"},
+    {"auth", 0, "METHOD", 0, 0, ALL_CMDS, O_AUTH,
+     "TCP: munge, token (with TLS) or none (default: see below)"},
+    {"tls", 0, NULL, 0, 0, ALL_CMDS, O_TLS, "TCP: speak TLS (implied by --ca)"},
+    {"ca", 0, "FILE|sha256:HEX", 0, 0, ALL_CMDS, O_CA,
+     "TLS: trust this CA file, or only this certificate"},
+    {"tcp", 0, NULL, 0, 0, ALL_CMDS, O_TCP,
+     "TCP even where this host's Unix socket would do"},
     {"help", 'h', NULL, 0, 0, ALL_CMDS, O_HELP, "show help and exit"},
     {"version", 0, NULL, 0, 0, ALL_CMDS, O_VERSION, "show the version and exit"},
     {"output", 'o', "FILE", 0, 0, ONLY(C_SUBMIT) | ONLY(C_FETCH), O_OUTPUT,
@@ -153,7 +168,9 @@ static const char exit_table[] =
     "       --reconnect (30 s); the job is kept by the server, and the\n"
     "       message says the command that gets it later\n"
     "   76  protocol error: the server sent something invalid\n"
-    "   77  permission denied: the job belongs to another user\n"
+    "   77  permission denied: the job belongs to another user; the server\n"
+    "       refused the authentication (AUTH); its TLS certificate failed\n"
+    "       --ca; the token file is open to others\n"
     "  130  interrupted (Ctrl-C); a submitted job keeps rendering\n";
 
 /* Whether d's argument is optional ("--wait-busy" or "--wait-busy=N"). */
@@ -194,8 +211,17 @@ static void usage(FILE *f)
     }
     fprintf(f, "\nThe server is --server, else $TESSERA_SERVER (same syntax), "
             "else the\nUnix socket %s if it exists, else 127.0.0.1:%d.\n"
+            "A loopback address with port %d goes to that socket when it answers\n"
+            "(another port: to $TESSERA_SOCKET), unless --tcp or TESSERA_TCP=1.\n"
+            "\nOn the Unix socket the server knows you from the kernel. On TCP the\n"
+            "client authenticates with --auth ($TESSERA_AUTH): token (sent only\n"
+            "over TLS; read from $TESSERA_TOKEN_FILE or ~/.config/tessera/token,\n"
+            "which must be yours with mode 0600), munge (a credential from munged,\n"
+            "$TESSERA_MUNGE_SOCKET) or none. By default: token when TLS is on and\n"
+            "the token file exists, else munge when munged's socket exists, else\n"
+            "none. --tls ($TESSERA_TLS=1) and --ca ($TESSERA_CA) turn TLS on.\n"
             "`tessera COMMAND --help` describes a command.\n\n%s",
-            PROTO_UNIX_PATH, PROTO_TCP_PORT, exit_table);
+            PROTO_UNIX_PATH, PROTO_TCP_PORT, PROTO_TCP_PORT, exit_table);
 }
 
 static void command_help(FILE *f, enum cmd c)
@@ -213,8 +239,9 @@ static void command_help(FILE *f, enum cmd c)
         print_option(f, &options[i]);
     }
     fprintf(f, "\nGlobal options: --server ADDR, --json, -q/--quiet, -v/--verbose,"
-            "\n--wait-busy[=SECONDS], --no-wait-busy, --server-timeout SECONDS; see"
-            "\n`tessera --help`.\n\n%s", exit_table);
+            "\n--wait-busy[=SECONDS], --no-wait-busy, --server-timeout SECONDS,"
+            "\n--auth METHOD, --tls, --ca FILE|sha256:HEX, --tcp; see `tessera --help`."
+            "\n\n%s", exit_table);
 }
 
 static int usage_error(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
@@ -318,6 +345,14 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     case O_SERVER_TIMEOUT: o->server_timeout_ms = (int)v * 1000; break;
     case O_RECONNECT: o->reconnect_ms = v * 1000; break;
     case O_VERBOSE: o->verbose = 1; break;
+    case O_AUTH:
+        if (auth_parse(arg, &o->auth) < 0)
+            return usage_error("%s: unknown method '%s' (munge, token, none)", flag, arg);
+        o->auth_given = 1;
+        break;
+    case O_TLS:     o->tls = 1; break;
+    case O_CA:      o->ca = arg; o->tls = 1; break;
+    case O_TCP:     o->force_tcp = 1; break;
     case O_LABEL: {
         const char *why = proto_label_problem(arg);
         if (why)
@@ -345,6 +380,52 @@ static int apply(client_opts *o, const option_def *d, const char *arg,
     return 0;
 }
 
+/* Whether environment variable name is set to a true value (1, yes, on,
+ * true); -1 when set to something else. */
+static int env_flag(const char *name)
+{
+    const char *v = getenv(name);
+    if (!v || !*v || !strcmp(v, "0") || !strcmp(v, "no") || !strcmp(v, "off") ||
+        !strcmp(v, "false"))
+        return 0;
+    if (!strcmp(v, "1") || !strcmp(v, "yes") || !strcmp(v, "on") || !strcmp(v, "true"))
+        return 1;
+    return -1;
+}
+
+/* The transport and authentication settings of a: the options, else the
+ * environment. 0, or the exit status of a usage error. */
+static int security(const client_opts *o, net_addr *a)
+{
+    const char *ca = o->ca ? o->ca : getenv("TESSERA_CA");
+    const char *env_auth = getenv("TESSERA_AUTH");
+    client_err e;
+    int tls = env_flag("TESSERA_TLS"), tcp = env_flag("TESSERA_TCP");
+
+    if (tls < 0 || tcp < 0)
+        return usage_error("TESSERA_%s: expected 1 or 0, got '%s'", tls < 0 ? "TLS" : "TCP",
+                           getenv(tls < 0 ? "TESSERA_TLS" : "TESSERA_TCP"));
+    a->auth = o->auth;
+    if (!o->auth_given && env_auth && *env_auth && auth_parse(env_auth, &a->auth) < 0)
+        return usage_error("TESSERA_AUTH: unknown method '%s' (munge, token, none)",
+                           env_auth);
+    a->tls = o->tls || tls || (ca && *ca);
+    a->force_tcp = o->force_tcp || tcp;
+    if (ca && *ca) {
+        if (strlen(ca) >= sizeof a->ca)
+            return usage_error("--ca: longer than %zu bytes", sizeof a->ca - 1);
+        snprintf(a->ca, sizeof a->ca, "%s", ca);
+        if (tls_ca_check(a->ca, &e) < 0) {
+            ui_error("%s%s", o->ca ? "" : "TESSERA_CA: ", e.msg);
+            return e.status;
+        }
+    }
+    if (a->is_unix && (a->tls || (a->auth != AUTH_AUTO && a->auth != PROTO_AUTH_NONE)))
+        ui_debug("%s is the Unix socket: no TLS, and the kernel says who you are "
+                 "(--tls, --ca and --auth concern TCP)", a->text);
+    return 0;
+}
+
 typedef struct seen {
     const option_def *def;
     const char *arg;
@@ -363,6 +444,7 @@ static int run(int argc, char **argv, seen *opts)
 
     memset(&o, 0, sizeof o);
     o.depth = -1;
+    o.auth = AUTH_AUTO;
     o.wait_busy_ms = CLIENT_WAIT_BUSY_MS;
     o.reconnect_ms = CLIENT_RECONNECT_MS;
     o.server_timeout_ms = CLIENT_SERVER_TIMEOUT_MS;
@@ -473,7 +555,8 @@ static int run(int argc, char **argv, seen *opts)
 
     /* what the commands take for granted */
     uint64_t job;
-    if (cmd != C_SUBMIT && cmd != C_LIST && client_parse_job(o.args[0], &job) < 0)
+    if (cmd != C_SUBMIT && cmd != C_LIST && cmd != C_WHOAMI &&
+        client_parse_job(o.args[0], &job) < 0)
         return usage_error("%s: expected a job id (a number > 0), got '%s'",
                            commands[cmd].name, o.args[0]);
     if (cmd == C_PRIORITY) {
@@ -500,6 +583,8 @@ static int run(int argc, char **argv, seen *opts)
     addr.busy_ms = o.wait_busy_ms;
     addr.reconnect_ms = o.reconnect_ms;
     addr.timeout_ms = o.server_timeout_ms;
+    if ((rc = security(&o, &addr)) != 0)
+        return rc;
     client_signals_install();
     return commands[cmd].run(&o, &addr);
 }

@@ -19,7 +19,14 @@
  * arrived for the whole of it the connection is lost (e->lost), which the
  * callers treat as a broken link: reconnect, or give up with EX_TEMPFAIL.
  * The PONG is taken here; callers never see one.
+ *
+ * Identity: the HELLO carries what auth.c says (none on the Unix socket;
+ * a token, over TLS only, or a munge credential, or nothing on TCP), and
+ * HELLO_OK says whom the server took us for. On TCP with --tls the socket
+ * is non-blocking and every byte goes through tls.c, which also checks
+ * the server's certificate before the HELLO goes out.
  */
+#include <arpa/inet.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <netdb.h>
@@ -34,7 +41,9 @@
 #include <sys/un.h>
 #include <unistd.h>
 
+#include "client/auth.h"
 #include "client/net.h"
+#include "client/tls.h"
 #include "client/ui.h"
 
 /* Receive buffer to start with: most frames fit; tiles grow it. */
@@ -47,6 +56,10 @@
 struct net_conn {
     int fd;
     int is_unix;
+    tls_link *tls;              /* TLS on TCP, or NULL */
+    short recv_want, send_want; /* the poll events the next read, write
+                                 * waits for (TLS may need the other) */
+    net_ident who;
     uint16_t version;           /* chosen by the server in HELLO_OK */
     int timeout_ms;             /* --server-timeout; 0: wait for ever */
     int64_t last_rx_ms;         /* when a byte last arrived (or connected) */
@@ -75,6 +88,7 @@ int net_addr_parse(const char *spec, net_addr *a, client_err *e)
     a->busy_ms = CLIENT_WAIT_BUSY_MS;
     a->reconnect_ms = CLIENT_RECONNECT_MS;
     a->timeout_ms = CLIENT_SERVER_TIMEOUT_MS;
+    a->auth = AUTH_AUTO;
     if (!*spec) {
         client_err_set(e, EX_USAGE, "empty server address");
         return -1;
@@ -217,29 +231,81 @@ static void set_lost(client_err *e, const net_conn *c, const char *what)
 
 /* --- connecting ---------------------------------------------------------- */
 
-static int connect_unix(const net_addr *a, client_err *e)
+/* A socket connected to the Unix socket path, or -1 with errno. */
+static int unix_socket_to(const char *path)
 {
     struct sockaddr_un sun;
     int fd = socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
 
-    if (fd < 0) {
-        client_err_set(e, EX_OSERR, "socket: %s", strerror(errno));
+    if (fd < 0)
         return -1;
-    }
     memset(&sun, 0, sizeof sun);
     sun.sun_family = AF_UNIX;
-    memcpy(sun.sun_path, a->path, strlen(a->path) + 1);
+    snprintf(sun.sun_path, sizeof sun.sun_path, "%s", path);
     while (connect(fd, (struct sockaddr *)&sun, sizeof sun) < 0) {
         if (errno == EINTR && !client_interrupted())
             continue;
-        if (errno == EINTR) {
-            close(fd);
-            return client_err_interrupted(e);
-        }
-        client_err_set(e, EX_UNAVAILABLE, "cannot connect to %s: %s",
-                       a->text, strerror(errno));
-        e->lost = 1;
+        int saved = errno;
         close(fd);
+        errno = saved;
+        return -1;
+    }
+    return fd;
+}
+
+/* Whether host names this host's loopback: 127/8, ::1, localhost. */
+static int host_is_loopback(const char *host)
+{
+    struct in_addr a4;
+    struct in6_addr a6;
+    if (!strcmp(host, "localhost"))
+        return 1;
+    if (inet_pton(AF_INET, host, &a4) == 1)
+        return (ntohl(a4.s_addr) >> 24) == 127;
+    return inet_pton(AF_INET6, host, &a6) == 1 && IN6_IS_ADDR_LOOPBACK(&a6);
+}
+
+/*
+ * The daemon's Unix socket in place of a loopback TCP address: the
+ * kernel then says who we are, and no credential travels. The socket is
+ * $TESSERA_SOCKET, or PROTO_UNIX_PATH when a names the default port (a
+ * daemon on another port is another daemon). Returns the connected
+ * socket with its path in path, or -1 to use TCP.
+ */
+static int connect_local(const net_addr *a, char *path, size_t n)
+{
+    const char *env = getenv("TESSERA_SOCKET");
+    struct stat st;
+    char port[16];
+
+    if (a->is_unix || a->force_tcp || !host_is_loopback(a->host))
+        return -1;
+    snprintf(port, sizeof port, "%d", PROTO_TCP_PORT);
+    if (env && *env)
+        snprintf(path, n, "%s", env);
+    else if (!strcmp(a->port, port))
+        snprintf(path, n, "%s", PROTO_UNIX_PATH);
+    else
+        return -1;
+    if (stat(path, &st) < 0 || !S_ISSOCK(st.st_mode))
+        return -1;
+    int fd = unix_socket_to(path);
+    if (fd < 0)
+        ui_debug("%s: the Unix socket %s does not answer (%s); using TCP", a->text,
+                 path, strerror(errno));
+    return fd;
+}
+
+static int connect_unix(const net_addr *a, client_err *e)
+{
+    int fd = unix_socket_to(a->path);
+
+    if (fd < 0) {
+        if (errno == EINTR)
+            return client_err_interrupted(e);
+        client_err_set(e, errno == EMFILE || errno == ENFILE ? EX_OSERR : EX_UNAVAILABLE,
+                       "cannot connect to %s: %s", a->text, strerror(errno));
+        e->lost = 1;
         return -1;
     }
     return fd;
@@ -329,6 +395,7 @@ static void conn_free(net_conn *c)
 {
     if (!c)
         return;
+    tls_free(c->tls);
     if (c->fd >= 0)
         close(c->fd);
     free(c->rbuf);
@@ -336,17 +403,81 @@ static void conn_free(net_conn *c)
     free(c);
 }
 
+/*
+ * The TLS handshake on c (connected to a), within deadline. A server
+ * without TLS answers the ClientHello in plain TSRP: its ERROR is read and
+ * reported (a BUSY or SHUTDOWN keeps its code, so that the caller waits
+ * or retries as for any server). 0, or -1 with e set.
+ */
+static int start_tls(net_conn *c, const net_addr *a, int64_t deadline, client_err *e)
+{
+    int flags = fcntl(c->fd, F_GETFL);
+    short want = POLLOUT;
+
+    if (flags < 0 || fcntl(c->fd, F_SETFL, flags | O_NONBLOCK) < 0) {
+        client_err_set(e, EX_OSERR, "fcntl: %s", strerror(errno));
+        return -1;
+    }
+    if (!(c->tls = tls_new(c->fd, a->host, a->ca, e)))
+        return -1;
+    for (;;) {
+        int r = tls_handshake(c->tls, c->where, &want, e);
+        if (r == 1)
+            break;
+        if (r < 0)
+            return -1;
+        if (r == 2) {
+            proto_msg m;
+            tls_free(c->tls);
+            c->tls = NULL;
+            r = net_recv(c, &m, (int)(deadline - client_now_ms()), e);
+            if (r < 0)
+                return -1;
+            if (r > 0 && m.type == PROTO_ERROR) {
+                client_err_server(e, &m.u.error);
+                if (e->code == PROTO_E_BUSY || e->code == PROTO_E_SHUTDOWN)
+                    return -1;
+            }
+            client_err_set(e, EX_NOPERM, "%s does not speak TLS on that port: it "
+                           "answered our TLS handshake in plain TSRP%s%.*s%s; connect "
+                           "without --tls (tokens, though, are sent only over TLS)",
+                           c->where, r > 0 && m.type == PROTO_ERROR ? " (\"" : "",
+                           r > 0 && m.type == PROTO_ERROR ? (int)m.u.error.message.len : 0,
+                           r > 0 && m.type == PROTO_ERROR ? m.u.error.message.ptr : "",
+                           r > 0 && m.type == PROTO_ERROR ? "\")" : "");
+            return -1;
+        }
+        r = wait_fd(c->fd, want, deadline, e);
+        if (r < 0)
+            return -1;
+        if (r == 0) {
+            client_err_set(e, EX_UNAVAILABLE, "%s: no TLS handshake within %d s",
+                           c->where, HANDSHAKE_MS / 1000);
+            e->lost = 1;
+            return -1;
+        }
+    }
+    ui_debug("%s: TLS: %s", c->where, tls_describe(c->tls));
+    return 0;
+}
+
 /* One connection and handshake, without waiting for a busy server. */
 static net_conn *open_once(const net_addr *a, client_err *e)
 {
     net_conn *c = calloc(1, sizeof *c);
     proto_msg m, r;
+    char *cred = NULL, local[sizeof a->path];
+    size_t credlen = 0;
+    int method = PROTO_AUTH_NONE;
 
     if (!c) {
         client_err_set(e, EX_OSERR, "out of memory");
         return NULL;
     }
     c->fd = -1;
+    c->recv_want = POLLIN;
+    c->send_want = POLLOUT;
+    c->who.uid = -1;
     proto_buf_init(&c->out, 0);
     snprintf(c->where, sizeof c->where, "%s", a->text);
     c->rbuf = malloc(RBUF_INITIAL);
@@ -356,19 +487,59 @@ static net_conn *open_once(const net_addr *a, client_err *e)
     }
     c->rcap = RBUF_INITIAL;
     c->is_unix = a->is_unix;
-    c->fd = a->is_unix ? connect_unix(a, e) : connect_tcp(a, e);
+    if (!a->is_unix && (c->fd = connect_local(a, local, sizeof local)) >= 0) {
+        c->is_unix = 1;
+        ui_debug("%s: on this host: using the Unix socket %s (--tcp keeps TCP)",
+                 a->text, local);
+        snprintf(c->where, sizeof c->where, "%s", local);
+    }
+    if (!c->is_unix) {
+        method = auth_choose(a->auth, a->tls);
+        if (method == PROTO_AUTH_TOKEN && !a->tls) {
+            client_err_set(e, EX_NOPERM, "--auth token: a token is sent only over "
+                           "TLS; add --tls, or --ca FILE (TESSERA_CA)");
+            goto fail;
+        }
+        /* before connecting: a token file others can read is refused
+         * whether or not the server is there */
+        if (method == PROTO_AUTH_TOKEN && auth_token(&cred, &credlen, e) < 0)
+            goto fail;
+        ui_debug("%s: TCP%s, authentication %s%s", a->text, a->tls ? " with TLS" : "",
+                 auth_name(method), a->auth == AUTH_AUTO ? " (the default for this "
+                 "connection; --auth chooses)" : "");
+    }
+    if (c->fd < 0)
+        c->fd = a->is_unix ? connect_unix(a, e) : connect_tcp(a, e);
     if (c->fd < 0)
         goto fail;
     c->timeout_ms = a->timeout_ms;
     c->last_rx_ms = client_now_ms();
+    if (!c->is_unix && a->tls &&
+        start_tls(c, a, client_now_ms() + HANDSHAKE_MS, e) < 0) {
+        if (e->status == EX_TEMPFAIL)
+            e->status = EX_UNAVAILABLE;
+        goto fail;
+    }
+    /* made now, so that its time-to-live starts as late as it can */
+    if (method == PROTO_AUTH_MUNGE && auth_munge(&cred, &credlen, e) < 0)
+        goto fail;
 
     memset(&m, 0, sizeof m);
     m.type = PROTO_HELLO;
     m.u.hello.min_version = PROTO_VERSION_MIN;
     m.u.hello.max_version = PROTO_VERSION;
-    m.u.hello.auth_method = PROTO_AUTH_NONE;
+    m.u.hello.auth_method = (uint16_t)method;
     m.u.hello.software = proto_str_from(CLIENT_SOFTWARE);
-    if (net_request(c, &m, PROTO_HELLO_OK, &r, HANDSHAKE_MS, e) < 0) {
+    m.u.hello.credentials.ptr = (const uint8_t *)cred;
+    m.u.hello.credentials.len = (uint32_t)credlen;
+    int rc = net_request(c, &m, PROTO_HELLO_OK, &r, HANDSHAKE_MS, e);
+    /* the HELLO went out (or never will): no copy of the credential
+     * stays, neither ours nor the output buffer's */
+    auth_wipe(cred, credlen);
+    cred = NULL;
+    if (c->out.data)
+        explicit_bzero(c->out.data, c->out.cap);
+    if (rc < 0) {
         /* a refusal during the handshake (BUSY, SHUTDOWN) is "try later" */
         if (e->status == EX_TEMPFAIL || e->lost)
             e->status = EX_UNAVAILABLE;
@@ -385,11 +556,27 @@ static net_conn *open_once(const net_addr *a, client_err *e)
     c->version = r.u.hello_ok.version;
     snprintf(c->software, sizeof c->software, "%.*s",
              (int)r.u.hello_ok.software.len, r.u.hello_ok.software.ptr);
+    if (c->version >= 4) {
+        snprintf(c->who.user, sizeof c->who.user, "%.*s",
+                 (int)r.u.hello_ok.user.len, r.u.hello_ok.user.ptr);
+        c->who.uid = r.u.hello_ok.uid;
+        c->who.auth = r.u.hello_ok.auth;
+        c->who.admin = (r.u.hello_ok.flags & PROTO_HELLO_ADMIN) != 0;
+    }
     c->may_ping = 1;
-    ui_debug("%s: connected to %s, protocol version %u", c->where, c->software,
-             (unsigned)c->version);
+    ui_debug("%s: connected to %s, protocol version %u, over %s", c->where,
+             c->software, (unsigned)c->version,
+             c->is_unix ? "the Unix socket" : c->tls ? tls_describe(c->tls) : "TCP");
+    if (c->version >= 4)
+        ui_debug("%s: the server knows us as %s (uid %lld, by %s%s)", c->where,
+                 c->who.user, (long long)c->who.uid,
+                 c->who.auth == PROTO_OWNER_UNIX ? "the Unix socket" :
+                 c->who.auth == PROTO_OWNER_MUNGE ? "munge" :
+                 c->who.auth == PROTO_OWNER_TOKEN ? "token" : "nothing: anonymous",
+                 c->who.admin ? ", admin" : "");
     return c;
 fail:
+    auth_wipe(cred, credlen);
     conn_free(c);
     return NULL;
 }
@@ -447,13 +634,35 @@ const char *net_where(const net_conn *c)
     return c->where;
 }
 
+const net_ident *net_who(const net_conn *c)
+{
+    return &c->who;
+}
+
+const char *net_transport(const net_conn *c, const char **detail)
+{
+    if (detail)
+        *detail = c->tls ? tls_describe(c->tls) : "";
+    return c->is_unix ? "unix" : c->tls ? "tls" : "tcp";
+}
+
+const char *net_software(const net_conn *c)
+{
+    return c->software;
+}
+
+unsigned net_version(const net_conn *c)
+{
+    return c->version;
+}
+
 /* --- frames -------------------------------------------------------------- */
 
 /* Waits until c's socket takes more bytes, up to stall_ms. 0, or -1 with
  * e set (lost = 1 when the server stopped reading). */
 static int wait_writable(net_conn *c, int stall_ms, client_err *e)
 {
-    int r = wait_fd(c->fd, POLLOUT, deadline_of(stall_ms), e);
+    int r = wait_fd(c->fd, c->send_want, deadline_of(stall_ms), e);
     if (r == 0)
         set_lost(e, c, "the server stopped reading");
     return r > 0 ? 0 : -1;
@@ -468,6 +677,15 @@ int net_can_pass_files(const net_conn *c)
  * (SCM_RIGHTS) when n > 0: they travel with the first byte sent. */
 static ssize_t send_some(net_conn *c, const int *fds, uint32_t n)
 {
+    if (c->tls) {               /* TCP: no descriptors travel */
+        short want = POLLOUT;
+        ssize_t w = tls_send(c->tls, proto_buf_pending(&c->out),
+                             proto_buf_size(&c->out), &want);
+        c->send_want = w < 0 && errno == EAGAIN ? want : POLLOUT;
+        if (w < 0 && errno == EPROTO)
+            errno = ECONNRESET;
+        return w;
+    }
     union {
         char buf[CMSG_SPACE(sizeof(int) * PROTO_MAX_ATTACHMENTS)];
         struct cmsghdr align;
@@ -644,7 +862,8 @@ int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
                 until = earliest(until, c->last_rx_ms + c->timeout_ms / 2);
             until = earliest(until, c->last_rx_ms + c->timeout_ms);
         }
-        r = wait_fd(c->fd, POLLIN, until, e);
+        /* bytes TLS holds already are not seen by poll */
+        r = c->tls && tls_pending(c->tls) ? 1 : wait_fd(c->fd, c->recv_want, until, e);
         if (r < 0)
             return -1;
         if (r == 0) {
@@ -665,7 +884,18 @@ int net_recv(net_conn *c, proto_msg *m, int timeout_ms, client_err *e)
                 return 0;
             continue;
         }
-        ssize_t n = recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
+        ssize_t n;
+        if (c->tls) {
+            short want = POLLIN;
+            n = tls_recv(c->tls, c->rbuf + c->rlen, c->rcap - c->rlen, &want);
+            c->recv_want = n < 0 && errno == EAGAIN ? want : POLLIN;
+            if (n < 0 && errno == EPROTO) {
+                set_lost(e, c, tls_why(c->tls));
+                return -1;
+            }
+        } else {
+            n = recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
+        }
         if (n > 0) {
             c->rlen += (size_t)n;
             c->last_rx_ms = client_now_ms();

@@ -7,6 +7,7 @@
 
 #include <stdint.h>
 
+#include "client/auth.h"
 #include "client/backoff.h"
 #include "client/client.h"
 #include "proto/proto.h"
@@ -24,13 +25,29 @@ typedef struct net_addr {
                                      * back within this */
     int timeout_ms;                 /* --server-timeout: this much silence
                                      * means the server is gone; 0: never */
+    /* TCP only */
+    int tls;                        /* --tls, $TESSERA_TLS=1, or a --ca */
+    char ca[400];                   /* --ca, $TESSERA_CA: a PEM file, or
+                                     * sha256:HEX; "": the system's CAs */
+    int auth;                       /* --auth, $TESSERA_AUTH: PROTO_AUTH_*,
+                                     * or AUTH_AUTO (auth_choose) */
+    int force_tcp;                  /* --tcp, $TESSERA_TCP=1: never the
+                                     * Unix socket in place of loopback */
 } net_addr;
+
+/* Who the server took the client to be (HELLO_OK, version 4). */
+typedef struct net_ident {
+    char user[PROTO_MAX_USER + 1];  /* "" from a server before version 4 */
+    int64_t uid;                    /* -1: none known */
+    uint8_t auth;                   /* PROTO_OWNER_* */
+    int admin;
+} net_ident;
 
 /*
  * Parses a server address: anything containing '/' is a Unix socket path,
  * otherwise HOST:PORT, [V6]:PORT or HOST (port PROTO_TCP_PORT). The
- * patience is the default (CLIENT_WAIT_BUSY_MS ...); named is 1. Returns
- * 0, or -1 with e set (EX_USAGE).
+ * patience is the default (CLIENT_WAIT_BUSY_MS ...), TLS off, --auth
+ * AUTH_AUTO; named is 1. Returns 0, or -1 with e set (EX_USAGE).
  */
 int net_addr_parse(const char *spec, net_addr *a, client_err *e);
 
@@ -57,11 +74,16 @@ int net_busy_wait(net_busy *w, const net_addr *a, client_err *e);
 typedef struct net_conn net_conn;
 
 /*
- * Connects to a and does the handshake (HELLO, wait HELLO_OK). A server
- * that refuses the connection with BUSY is asked again (net_busy_wait).
- * Returns the connection, or NULL with e set: EX_UNAVAILABLE (lost = 1)
- * when the server cannot be reached or refuses for now (BUSY, SHUTDOWN),
- * EX_PROTOCOL for garbage, 128 + signal when interrupted.
+ * Connects to a and does the handshake (TLS when a->tls, then HELLO with
+ * the credentials of auth.c, wait HELLO_OK). A loopback TCP address of
+ * this host is reached through the daemon's Unix socket when that is
+ * there ($TESSERA_SOCKET, or PROTO_UNIX_PATH for the default port) and
+ * a->force_tcp is not set. A server that refuses the connection with BUSY
+ * is asked again (net_busy_wait). Returns the connection, or NULL with e
+ * set: EX_UNAVAILABLE (lost = 1) when the server cannot be reached or
+ * refuses for now (BUSY, SHUTDOWN), EX_NOPERM when authentication is
+ * refused or the server's certificate fails, EX_PROTOCOL for garbage,
+ * 128 + signal when interrupted.
  */
 net_conn *net_open(const net_addr *a, client_err *e);
 
@@ -81,6 +103,14 @@ uint32_t net_tag(net_conn *c);
 
 /* The address as the user gave it, for messages. */
 const char *net_where(const net_conn *c);
+
+/* Who the server says the client is; the transport ("unix", "tcp" or
+ * "tls", with the TLS version and cipher in *detail, else ""); the
+ * server's software and the protocol version chosen. */
+const net_ident *net_who(const net_conn *c);
+const char *net_transport(const net_conn *c, const char **detail);
+const char *net_software(const net_conn *c);
+unsigned net_version(const net_conn *c);
 
 /*
  * Encodes m (checked by the codec) and writes it all. Returns 0, or -1
