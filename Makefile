@@ -57,7 +57,7 @@ CLIENT_SRC := client/auth.c client/backoff.c client/client.c client/cmd_fetch.c 
               client/scene.c client/stream.c client/tls.c client/ui.c
 TOOLS_SRC  := tools/mkmesh.c
 
-UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool
+UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool test_tokens
 
 RENDER_OBJ := $(RENDER_SRC:%.c=$(B)/%.o)
 EXRIO_OBJ  := $(EXRIO_SRC:%.c=$(B)/%.o)
@@ -106,6 +106,11 @@ $(B)/tests/test_spool: $(B)/tests/unit/test_spool.o $(B)/daemon/spool.o \
                       $(B)/daemon/log.o $(PROTO_OBJ) $(B)/libexrio.a
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) -o $@ $^ -ljansson $(LIBS_EXR)
+
+$(B)/tests/test_tokens: $(B)/tests/unit/test_tokens.o $(B)/daemon/tokens.o \
+                       $(B)/daemon/ident.o $(B)/daemon/log.o
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^ -lcrypto
 
 $(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
 	@mkdir -p $(dir $@)

@@ -35,6 +35,9 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
+# the daemons measured here serve anonymous clients on loopback (--auth
+# none); whatever munged or token file this machine has, tessera too
+os.environ.setdefault('TESSERA_AUTH', 'none')
 sys.path.insert(0, HERE)
 sys.dont_write_bytecode = True      # no __pycache__ in bench/ or tests/it/
 import bclient  # noqa: E402
@@ -384,7 +387,7 @@ class Bench:
         with open(dout, 'wb') as o, \
                 open(os.path.join(d, 'tesserad.log'), 'wb') as dlog:
             p = subprocess.Popen(
-                [self.tesserad] + list(extra) +
+                [self.tesserad, '--auth', 'none'] + list(extra) +
                 ['--listen', '127.0.0.1:0', '--socket', sock, '--spool',
                  os.path.join(d, 'spool'), '--log-level', log_level],
                 stdout=o, stderr=dlog)

@@ -42,11 +42,20 @@ finish() {
 # $D_LISTEN) with a
 # spool and a Unix socket under $T_TMP; sets D_PID, D_ADDR (HOST:PORT),
 # D_SOCK, D_SPOOL and exports TESSERA_SERVER. Reuses $D_SPOOL if set.
+# TCP clients are anonymous (--auth none, and TESSERA_AUTH=none for the
+# client, whatever munged or token file this machine has): the tests of
+# other things talk TCP as before authentication existed. With D_AUTH=config
+# neither is set and the daemon's config decides (auth.sh).
 start_daemon() {
     D_SPOOL=${D_SPOOL:-$T_TMP/spool}
     D_SOCK=$T_TMP/tesserad.sock
     D_LOG=$T_TMP/tesserad.log
     rm -f "$T_TMP/tesserad.out"     # not the previous daemon's line
+    if [ "${D_AUTH:-none}" = none ]; then
+        set -- --auth none "$@"
+        TESSERA_AUTH=${TESSERA_AUTH:-none}
+        export TESSERA_AUTH
+    fi
     "$TESSERAD" --listen "${D_LISTEN:-127.0.0.1:0}" --socket "$D_SOCK" --spool "$D_SPOOL" \
         --log-level debug "$@" >"$T_TMP/tesserad.out" 2>>"$D_LOG" &
     D_PID=$!

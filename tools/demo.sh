@@ -1,8 +1,9 @@
 #!/bin/sh
 # demo.sh BUILD_DIR -- the demonstration: starts tesserad on a free loopback
-# port with a temporary spool, submits the Figure 3 scene (the glass block)
-# through the tessera client, which writes demo.exr and the PNG preview
-# demo.png in the current folder, then stops the daemon.
+# port and a Unix socket with a temporary spool, submits the Figure 3 scene
+# (the glass block) through the tessera client over the socket, which
+# writes demo.exr and the PNG preview demo.png in the current folder, then
+# stops the daemon.
 set -eu
 B=${1:-build}
 tmp=$(mktemp -d "${TMPDIR:-/tmp}/tessera-demo.XXXXXX")
@@ -29,8 +30,10 @@ if [ -z "$addr" ]; then
     exit 1
 fi
 echo "demo: tesserad is listening on $addr (spool $tmp/spool)"
-"$B/tessera" --server "$addr" submit scenes/fig3.json -o demo.exr --preview demo.png \
-    --label demo
+# a local user: the Unix socket, where the daemon knows who we are (TCP
+# would need munge or a token: see the README)
+"$B/tessera" --server "$tmp/tesserad.sock" submit scenes/fig3.json -o demo.exr \
+    --preview demo.png --label demo
 kill "$pid"
 wait "$pid" 2>/dev/null || true
 pid=

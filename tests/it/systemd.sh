@@ -216,7 +216,7 @@ start_harness "$N2" "$NL2"
 # shellcheck disable=SC2086
 systemd-socket-activate -l "127.0.0.1:$P" --fdname=tcp -l "$SA_SOCK" --fdname=unix \
     -E NOTIFY_SOCKET="$N2" -E JOURNAL_STREAM=8:12345 $SA_ENV \
-    "$TESSERAD" --spool "$T_TMP/spool2" --listen "127.0.0.1:$P" \
+    "$TESSERAD" --spool "$T_TMP/spool2" --listen "127.0.0.1:$P" --auth none \
     --socket "$T_TMP/never.sock" --log-level debug >"$T_TMP/sa.out" 2>"$SA_LOG" &
 D_PID=$!
 wait_for test -S "$SA_SOCK"
