@@ -189,9 +189,11 @@ static void on_hello(conn *c, const proto_msg *m)
         conn_send_err(c, m->tag, 0, &err);
         return;
     }
-    if (!c->is_unix) {
-        /* from now on the connection counts as its user's, not its
-         * address's (connections per owner, PROTOCOL.md 10) */
+    if (!c->is_unix && who.auth != PROTO_OWNER_NONE) {
+        /* from now on an authenticated connection counts as its user's,
+         * not its address's (connections per owner, PROTOCOL.md 10);
+         * anonymous ones stay their address's, the only thing that tells
+         * them apart */
         int mine = conn_count_owner(who.user);
         if (mine >= R.max_per_owner) {
             char msg[160];
