@@ -52,8 +52,9 @@
 /* Client and server software strings ("tessera 0.1.0 (embree 3.13.5)"). */
 #define PROTO_MAX_SOFTWARE      128u
 
-/* Credentials in HELLO: room for a bearer token or a signed ticket once
- * authentication exists; today only empty credentials are accepted. */
+/* Credentials in HELLO (PROTOCOL.md 5.2): a munge credential of the
+ * payload "tessera" is under 200 bytes of text, a token 47; room for
+ * longer credentials of munged's other ciphers and MACs. */
 #define PROTO_MAX_CREDENTIALS   1024u
 
 /* --- submissions --------------------------------------------------- */
