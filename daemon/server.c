@@ -454,7 +454,8 @@ static const char *auth_refusal(const config *cfg)
 static void auth_apply(const config *cfg)
 {
     auth_configure(cfg->auth, cfg->munge_socket, tls_on());
-    tokens_configure(cfg->users_file);
+    if (cfg->auth & CONFIG_AUTH_TOKEN)
+        tokens_configure(cfg->users_file);
 }
 
 static void do_reload(void)

@@ -367,6 +367,8 @@ static struct {
     struct stat st;
 } T;
 
+static void refresh(void);
+
 void tokens_configure(const char *path)
 {
     if (strcmp(path, T.path)) {
@@ -374,6 +376,7 @@ void tokens_configure(const char *path)
         tokens_free(&T.f);
         T.loaded = T.bad = 0;
     }
+    refresh();                  /* a broken file is in the log at once */
 }
 
 static int same_file(const struct stat *a, const struct stat *b)

@@ -90,7 +90,8 @@ void tokens_hash(const void *p, size_t n, uint8_t out[TOKENS_HASH_BYTES]);
 
 /* --- the daemon's view ---------------------------------------------- */
 
-/* The users file the daemon checks tokens against (config users_file). */
+/* The users file the daemon checks tokens against (config users_file);
+ * reads it now, so that a broken one is in the log at start-up. */
 void tokens_configure(const char *path);
 
 /*

@@ -270,7 +270,9 @@ check "... and fetch gets it again" sh -c "
     TESSERA_TOKEN_FILE='$TF' '$TESSERA' --server '$A' --ca '$C/ca.crt' -q fetch 1 \
         -o '$T_TMP/m2.exr' && '$EXRCHECK' same '$T_TMP/m2.exr' '$T_TMP/m-ref.exr'"
 check_fails "a wrong token: 77" 77 "token refused: it is no token of this server" \
-    env TESSERA_TOKEN_FILE="$T_TMP/wrong.tok" "$TESSERA" --server "$A" --ca "$C/ca.crt" whoami
+    env TESSERA_TOKEN_FILE="$T_TMP/wrong.tok" "$TESSERA" --server "$A" --ca "$C/ca.crt" -v whoami
+cp "$T_TMP/err" "$T_TMP/wrong.err"
+check "... and even with -v the client shows no token" sh -c "! grep -q tsr_ '$T_TMP/wrong.err'"
 cp "$TF" "$T_TMP/open.tok"
 chmod 644 "$T_TMP/open.tok"
 n0=$(grep -c 'connected' "$D_LOG")
