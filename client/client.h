@@ -8,7 +8,7 @@
  * way (main.c down to client.c):
  *   main.c        command line: options, help, dispatch to a command
  *   cmd_*.c       one command each (submit, jobs = status/list/cancel/
- *                 priority, wait, fetch); cmd.h
+ *                 priority, wait, fetch, whoami); cmd.h
  *   stream.c      one job's stream: IMAGE_INFO, TILE, PROGRESS, END, with
  *                 reconnect-and-ATTACH when the connection breaks
  *   output.c      the EXR being received: temporary file, writer, rename
@@ -16,6 +16,8 @@
  *   net.c         addresses, one connection, frames in and out, keep-alive
  *                 PING, waiting for a busy server (the codec in proto/ does
  *                 all encoding and decoding)
+ *   auth.c, tls.c the credentials the HELLO carries (munge, a token), and
+ *                 TLS with the server's certificate checked: net.c's helpers
  *   backoff.c     pauses that grow, with jitter, within a time budget
  *   ui.c          what the user sees: modes (-q, --json, -v), messages on
  *                 stderr, the progress bar, JSON lines on stdout

@@ -18,8 +18,6 @@
 #include "daemon/log.h"
 #include "daemon/tokens.h"
 
-/* A munge decode slower than this timed out inside libmunge. */
-#define MUNGE_STALL_MS 1000
 
 static struct {
     unsigned methods;
@@ -177,7 +175,7 @@ static int by_munge(const proto_bytes *cred, ident *who, proto_err *err)
                       "server's munge key?", detail);
     case EMUNGE_SOCKET:
     case EMUNGE_TIMEOUT:
-        if (took >= MUNGE_STALL_MS) {
+        if (took >= PROTO_MUNGE_STALL_MS) {
             A.munge_down_until = mono_ms() + AUTH_MUNGE_BACKOFF_S * 1000;
             log_warnx("munge: munged took %lld ms and failed (%s); munge is refused "
                       "for %d s", (long long)took, detail, AUTH_MUNGE_BACKOFF_S);

@@ -43,7 +43,8 @@ void auth_configure(unsigned methods, const char *munge_socket, int tls_on);
 int auth_hello(const proto_hello *h, uint16_t version, enum auth_transport t,
                ident *who, proto_err *err);
 
-/* Seconds munge is refused without asking after munged stalled. */
-#define AUTH_MUNGE_BACKOFF_S    30
+/* Seconds munge is refused without asking after munged stalled
+ * (proto/limits.h). */
+#define AUTH_MUNGE_BACKOFF_S    PROTO_MUNGE_BACKOFF_S
 
 #endif

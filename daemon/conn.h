@@ -4,8 +4,9 @@
  *
  * The daemon's network files depend on one another in one direction:
  * server.c (the event loop) -> request.c (frames and requests) ->
- * upload.c (submissions) -> stream.c (jobs streamed) -> conn.c. Nothing
- * here calls up. Internal to
+ * upload.c (submissions) -> stream.c (jobs streamed) -> conn.c (->
+ * tls.c, which knows nothing of connections). Nothing here calls up.
+ * Internal to
  * daemon/; everything here runs on the event loop's thread.
  */
 #ifndef TESSERA_CONN_H

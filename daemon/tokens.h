@@ -32,9 +32,8 @@
 #define TOKENS_TEXT_LEN     (sizeof TOKENS_PREFIX - 1 + 43)
 #define TOKENS_HASH_BYTES   32
 
-/* Token users at most: a lab's people, with room; bounds the file's
- * memory and the time of the constant-time scan over every entry. */
-#define TOKENS_MAX_USERS    4096
+/* Token users at most (proto/limits.h says why). */
+#define TOKENS_MAX_USERS    PROTO_MAX_TOKEN_USERS
 
 typedef struct tokens_user {
     char name[PROTO_MAX_USER + 1];

@@ -176,8 +176,22 @@
 #define PROTO_MAX_JOB_OUTPUT_MIB 2048
 #define PROTO_MAX_JOB_TIME_S    86400
 
+/* Token users in the daemon's users file (daemon/tokens.c): a lab's
+ * people, with room; bounds the file's memory and the constant-time scan
+ * of every entry at a token HELLO (4096 SHA-256 compares: microseconds). */
+#define PROTO_MAX_TOKEN_USERS   4096
+
+/* libmunge has no timeout: a munged that accepts and never answers holds
+ * a HELLO's decode (and the event loop) about 10 s. A decode slower than
+ * PROTO_MUNGE_STALL_MS was such a stall; munge is then refused at once
+ * for PROTO_MUNGE_BACKOFF_S, so a wedged munged costs one stall in that
+ * time, not one per client. */
+#define PROTO_MUNGE_STALL_MS    1000
+#define PROTO_MUNGE_BACKOFF_S   30
+
 /* Seconds from accept to a complete HELLO: a port scanner or a stuck peer
- * must not hold a connection slot. */
+ * must not hold a connection slot. On a TLS port the TLS handshake is
+ * inside this time too. */
 #define PROTO_HANDSHAKE_TIMEOUT_S   10
 
 /* Seconds without a received frame on a connection that streams nothing:

@@ -151,7 +151,7 @@ $AC hello --server "$A" --versions 1-3 >"$T_TMP/res"
 check "a version-3 HELLO on TCP: AUTH, fatal, version 4 needed" sh -c "
     [ \"\$($JF '$T_TMP/res' code)\" = AUTH ] && [ \"\$($JF '$T_TMP/res' fatal)\" = 1 ] &&
     $JF '$T_TMP/res' message | grep -q 'needs protocol version 4'"
-check "munge: whoami --json is root, uid 0, by munge, admin" sh -c "
+check "munge: whoami --json is this user, by munge" sh -c "
     '$TESSERA' --server '$A' --json whoami >'$T_TMP/w' &&
     [ \"\$($JF '$T_TMP/w' user)\" = \"\$(id -un)\" ] &&
     [ \"\$($JF '$T_TMP/w' uid)\" = \"\$(id -u)\" ] &&
@@ -160,14 +160,18 @@ check "-v says how the server knows us" sh -c \
     "'$TESSERA' --server '$A' -v list 2>&1 >/dev/null | grep -q 'the server knows us as .* by munge'"
 # a credential minted for another uid is that uid's (root may: munge -U,
 # which takes that uid to talk to munged: it must reach the socket)
-chmod 711 "$T_TMP"
-chmod 755 "$M"
-munge -S "$M/sock" -U 65534 -G 65534 -s tessera >"$T_TMP/cred.nobody"
-chmod 700 "$T_TMP"
-$AC hello --server "$A" --method 1 --creds-file "$T_TMP/cred.nobody" >"$T_TMP/res"
-check "munge: HELLO_OK names the credential's uid" sh -c "
-    [ \"\$($JF '$T_TMP/res' uid)\" = 65534 ] && [ \"\$($JF '$T_TMP/res' auth)\" = munge ] &&
-    [ \"\$($JF '$T_TMP/res' admin)\" = false ]"
+if [ "$(id -u)" -eq 0 ]; then
+    chmod 711 "$T_TMP"
+    chmod 755 "$M"
+    munge -S "$M/sock" -U 65534 -G 65534 -s tessera >"$T_TMP/cred.nobody"
+    chmod 700 "$T_TMP"
+    $AC hello --server "$A" --method 1 --creds-file "$T_TMP/cred.nobody" >"$T_TMP/res"
+    check "munge: HELLO_OK names the credential's uid" sh -c "
+        [ \"\$($JF '$T_TMP/res' uid)\" = 65534 ] && [ \"\$($JF '$T_TMP/res' auth)\" = munge ] &&
+        [ \"\$($JF '$T_TMP/res' admin)\" = false ]"
+else
+    skip "not root: a credential for another uid (munge -U) is skipped"
+fi
 # replayed: the same credential on a second connection
 munge -S "$M/sock" -s tessera >"$T_TMP/cred.once"
 $AC hello --server "$A" --method 1 --creds-file "$T_TMP/cred.once" >"$T_TMP/out1"
