@@ -100,7 +100,7 @@ static const option_def options[] = {
      "print one JSON object per line on stdout, for scripts"},
     {"quiet", 'q', NULL, 0, 0, ALL_CMDS, O_QUIET, "print nothing but errors"},
     {"verbose", 'v', NULL, 0, 0, ALL_CMDS, O_VERBOSE,
-     "also tell what the connection does: pings, retries"},
+     "also tell what the connection does: who you are, pings, retries"},
     {"wait-busy", 0, "[=SECONDS]", 0, MAX_WAIT_S, ALL_CMDS, O_WAIT_BUSY,
      "ask a busy server again for SECONDS (on; default 60)"},
     {"no-wait-busy", 0, NULL, 0, 0, ALL_CMDS, O_NO_WAIT_BUSY,
