@@ -179,17 +179,9 @@ uint8_t conn_state_shown(const conn *c, uint8_t state)
 
 /* --- input ------------------------------------------------------------ */
 
-/*
- * recv into c->rbuf; on the Unix socket also the file descriptors that
- * come along (SCM_RIGHTS), kept with the offset in the input where they
- * came for the frame they belong to. More than a SUBMIT can claim, a
- * second set before the first found its frame, or more than the daemon
- * keeps for all connections together is the peer's fault: they are
- * closed and the connection ends (-2).
- */
 /* Advances c's TLS handshake: 0 once it is done, else -1 with errno
  * EAGAIN (c->tls_wr_want says for what) or EPROTO (c->fail says why). */
-static int tls_step(conn *c)
+static int handshake_step(conn *c)
 {
     enum tls_rc rc = tls_handshake(c->tls);
     c->tls_wr_want = 0;
@@ -261,7 +253,7 @@ static ssize_t sniff(conn *c)
 }
 
 /* SSL_read into c->rbuf, as conn_recv. */
-static ssize_t tls_recv(conn *c)
+static ssize_t recv_tls(conn *c)
 {
     size_t got = 0;
     c->tls_rd_want = 0;
@@ -306,6 +298,15 @@ void conn_half_close(conn *c)
     shutdown(c->fd, SHUT_WR);
 }
 
+/*
+ * recv into c->rbuf (through TLS once its handshake is done, which the
+ * first bytes start); on the Unix socket also the file descriptors that
+ * come along (SCM_RIGHTS), kept with the offset in the input where they
+ * came for the frame they belong to. More than a SUBMIT can claim, a
+ * second set before the first found its frame, or more than the daemon
+ * keeps for all connections together is the peer's fault: they are
+ * closed and the connection ends (-2).
+ */
 ssize_t conn_recv(conn *c)
 {
     if (c->tls_state == CONN_TLS_SNIFF) {
@@ -313,10 +314,10 @@ ssize_t conn_recv(conn *c)
         if (r != 1)
             return r;           /* closed, waiting, refused or failed */
     }
-    if (c->tls_state == CONN_TLS_HANDSHAKE && tls_step(c) < 0)
+    if (c->tls_state == CONN_TLS_HANDSHAKE && handshake_step(c) < 0)
         return -1;
     if (c->tls_state == CONN_TLS_OPEN)
-        return tls_recv(c);
+        return recv_tls(c);
     if (!c->is_unix)
         return recv(c->fd, c->rbuf + c->rlen, c->rcap - c->rlen, 0);
     union {
@@ -404,7 +405,7 @@ static void arm(conn *c)
 #define IDLE_BUF_KEEP   (64u * 1024u)
 
 /* Writes c's output through TLS; 1 when the connection is dead. */
-static int tls_send(conn *c)
+static int send_tls(conn *c)
 {
     c->tls_wr_want = 0;
     while (proto_buf_size(&c->out) > 0) {
@@ -432,14 +433,14 @@ int conn_flush(conn *c)
     size_t before = proto_buf_size(&c->out);
     int dead = 0;
     if (c->tls_state == CONN_TLS_HANDSHAKE && c->tls_wr_want &&
-        tls_step(c) < 0 && errno != EAGAIN)
+        handshake_step(c) < 0 && errno != EAGAIN)
         return -1;
     if (conn_tls_handshaking(c)) {
         arm(c);                 /* nothing is written before the handshake */
         return 0;
     }
     if (c->tls_state == CONN_TLS_OPEN)
-        dead = tls_send(c);
+        dead = send_tls(c);
     while (c->tls_state != CONN_TLS_OPEN && proto_buf_size(&c->out) > 0) {
         ssize_t w = send(c->fd, proto_buf_pending(&c->out),
                          proto_buf_size(&c->out), MSG_NOSIGNAL);

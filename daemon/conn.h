@@ -150,8 +150,9 @@ void conn_close_fds(const int *fds, uint32_t n);
  * TSRP to a TLS port). */
 ssize_t conn_recv(conn *c);
 
-/* Whether c's TLS session holds input epoll does not report (read again
- * without waiting), or c->tls_rd_want says a read waits for EPOLLOUT. */
+/* Whether c's TLS session holds input epoll does not report: read again
+ * without waiting for an event. (A read that waits for EPOLLOUT says so
+ * in c->tls_rd_want.) */
 int conn_rx_pending(const conn *c);
 
 /* Whether c has TLS and its handshake is done / not done yet. */
