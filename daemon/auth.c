@@ -28,8 +28,12 @@ static struct {
 
 void auth_configure(unsigned methods, const char *munge_socket, int tls_on)
 {
+    if (!munge_socket)
+        munge_socket = "";
+    if (strcmp(munge_socket, A.munge_socket))
+        A.munge_down_until = 0;     /* another munged: not known to stall */
     A.methods = methods;
-    snprintf(A.munge_socket, sizeof A.munge_socket, "%s", munge_socket ? munge_socket : "");
+    snprintf(A.munge_socket, sizeof A.munge_socket, "%s", munge_socket);
     A.tls_on = tls_on;
 }
 

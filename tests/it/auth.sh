@@ -232,6 +232,33 @@ check "... and the daemon logs it for its administrator" grep -q "munge: cannot 
 check_fails "munged down: the client cannot make a credential (69)" 69 \
     "munge: cannot make a credential" "$TESSERA" --server "$A" --auth munge whoami
 check "munged starts again" start_munged
+# a munged that takes the request and never answers: libmunge gives up
+# after about 10 s; the daemon then refuses munge at once for a while
+# instead of stalling once per client
+python3 -c 'import socket, sys, time
+s = socket.socket(socket.AF_UNIX); s.bind(sys.argv[1]); s.listen(64); time.sleep(300)' \
+    "$T_TMP/stall.sock" &
+STALL_PID=$!
+wait_until 400 test -S "$T_TMP/stall.sock"
+printf 'users_file = %s\nmunge_socket = %s\n' "$U" "$T_TMP/stall.sock" >"$T_TMP/a.conf"
+n=$(grep -c 'configuration reloaded' "$D_LOG")
+kill -HUP "$D_PID"
+check "reload to a munged that does not answer" wait_log "configuration reloaded" $((n + 1))
+munge -S "$M/sock" -s tessera >"$T_TMP/cred.stall"
+$AC hello --server "$A" --method 1 --creds-file "$T_TMP/cred.stall" >"$T_TMP/res"
+check "a stalled munged: AUTH, not reachable" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'its munged is not reachable'"
+check "... the log says munge is refused for a while" grep -q "munge is refused for 30 s" "$D_LOG"
+$AC hello --server "$A" --method 1 --creds-file "$T_TMP/cred.stall" >"$T_TMP/res"
+check "... the next munge client is refused at once, told to try again" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'did not answer a moment ago; try again in'"
+kill "$STALL_PID"
+printf 'users_file = %s\nmunge_socket = %s\n' "$U" "$M/sock" >"$T_TMP/a.conf"
+n=$(grep -c 'configuration reloaded' "$D_LOG")
+kill -HUP "$D_PID"
+check "reload back to the real munged" wait_log "configuration reloaded" $((n + 1))
+check "... which, another munged, is asked at once" sh -c "
+    '$TESSERA' --server '$A' --json whoami >'$T_TMP/w' && [ \"\$($JF '$T_TMP/w' auth)\" = munge ]"
 check "the daemon took no token into its log" sh -c "
     ! grep -qF \"\$(cat '$T_TMP/alice.tok')\" '$D_LOG' && ! grep -q 'tsr_' '$D_LOG'"
 check "the daemon took no munge credential into its log" sh -c "! grep -q 'MUNGE:' '$D_LOG'"
