@@ -430,7 +430,8 @@ static int start_tls(net_conn *c, const net_addr *a, int64_t deadline, client_er
             proto_msg m;
             tls_free(c->tls);
             c->tls = NULL;
-            r = net_recv(c, &m, (int)(deadline - client_now_ms()), e);
+            int64_t left = deadline - client_now_ms();
+            r = net_recv(c, &m, left > 0 ? (int)left : 0, e);
             if (r < 0)
                 return -1;
             if (r > 0 && m.type == PROTO_ERROR) {
