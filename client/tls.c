@@ -156,6 +156,10 @@ tls_link *tls_new(int fd, const char *host, const char *ca, client_err *e)
                    SSL_set_tlsext_host_name(t->ssl, host) != 1) {
             client_err_set(e, EX_USAGE, "TLS: cannot check host name %s", host);
             goto fail;
+        } else {
+            /* subjectAltName only: no fallback to the subject's CN, which
+             * RFC 6125 retired */
+            SSL_set_hostflags(t->ssl, X509_CHECK_FLAG_NEVER_CHECK_SUBJECT);
         }
     }
     SSL_set_connect_state(t->ssl);

@@ -385,6 +385,9 @@ check "after the reload the new certificate is served" sh -c "
     '$TESSERA' --server '$A' --ca '$C/other.crt' --auth munge -q whoami"
 check_fails "... and the old CA no longer passes" 77 "not trusted" \
     "$TESSERA" --server "$A" --ca "$C/ca.crt" --auth munge whoami
+check_fails "a certificate that does not name the host: 77" 77 \
+    "certificate is not for this address" \
+    "$TESSERA" --server "localhost:${A##*:}" --ca "$C/other.crt" --auth munge whoami
 printf 'not a key\n' >"$T_TMP/cur.key"
 kill -HUP "$D_PID"
 check "a reload with a broken key is refused, the running TLS kept" \
