@@ -61,7 +61,7 @@ static const key keys[] = {
      "N", "open client connections at most"},
     {"max_connections_per_owner", K_INT, OFF(max_connections_per_owner), 0, 1, 4096,
      DEF(PROTO_MAX_CONNECTIONS_PER_OWNER),
-     "N", "open connections of one owner (uid, or TCP address) at most"},
+     "N", "open connections of one user (anonymous TCP: address) at most"},
     {"connection_reserve", K_INT, OFF(connection_reserve), 0, 0, 4096,
      DEF(PROTO_CONNECTION_RESERVE),
      "N", "of max_connections, the last N only for owners of a job"},

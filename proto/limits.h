@@ -162,8 +162,8 @@
  * a client watches a few jobs, not the whole queue. */
 #define PROTO_MAX_STREAMS       8
 
-/* Jobs queued or running per owner (Unix uid, or the TCP peer address until
- * authentication exists): one user cannot starve the others. */
+/* Jobs queued or running per owner (a user, however identified; all
+ * anonymous TCP clients are one): one user cannot starve the others. */
 #define PROTO_MAX_JOBS_PER_OWNER 64
 
 /* One job's work (config max_job_samples, max_job_output, max_job_time):
