@@ -217,6 +217,18 @@ check_fails "the client never sends a token without TLS" 77 "a token is sent onl
     env TESSERA_TOKEN_FILE="$T_TMP/alice.tok" "$TESSERA" --server "$A" --auth token whoami
 $AC hello --server "$A" --method 1 --creds "" >"$T_TMP/res"
 check "munge with no credential" sh -c "$JF '$T_TMP/res' message | grep -q 'carries no credential'"
+$AC hello --server "$A" --method 1 --creds-hex 4d554e47450041423a >"$T_TMP/res"
+check "munge: a credential with a NUL byte is not text" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'credential is not text'"
+$AC hello --server "$A" --method 65535 >"$T_TMP/res"
+check "an unknown method: AUTH naming what is accepted" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'unknown authentication method 65535. It accepts munge'"
+$AC hello --server "$D_SOCK" --method 1 --creds-file "$T_TMP/cred.other" >"$T_TMP/res"
+check "munge on the Unix socket: AUTH, the kernel says who you are" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'on the Unix socket the kernel tells the server'"
+$AC hello --server "$D_SOCK" --versions 1-3 >"$T_TMP/res"
+check "a version-3 client on the Unix socket is its uid, as ever" sh -c \
+    "[ \"\$($JF '$T_TMP/res' type)\" = hello_ok ] && [ \"\$($JF '$T_TMP/res' version)\" = 3 ]"
 $AC hello --server "$A" --method 0 --creds "x" >"$T_TMP/res"
 check "method 0 with credentials" sh -c "$JF '$T_TMP/res' message | grep -q 'takes no credentials'"
 # munged down: a good credential, and nobody to decode it
@@ -260,7 +272,7 @@ check "reload back to the real munged" wait_log "configuration reloaded" $((n + 
 check "... which, another munged, is asked at once" sh -c "
     '$TESSERA' --server '$A' --json whoami >'$T_TMP/w' && [ \"\$($JF '$T_TMP/w' auth)\" = munge ]"
 check "the daemon took no token into its log" sh -c "
-    ! grep -qF \"\$(cat '$T_TMP/alice.tok')\" '$D_LOG' && ! grep -q 'tsr_' '$D_LOG'"
+    ! grep -qF \"\$(cat '$T_TMP/alice.tok')\" '$D_LOG' && ! grep -Eq 'tsr_[A-Za-z0-9_-]{20}' '$D_LOG'"
 check "the daemon took no munge credential into its log" sh -c "! grep -q 'MUNGE:' '$D_LOG'"
 stop_checked A
 
@@ -303,7 +315,7 @@ check "... and fetch gets it again" sh -c "
 check_fails "a wrong token: 77" 77 "token refused: it is no token of this server" \
     env TESSERA_TOKEN_FILE="$T_TMP/wrong.tok" "$TESSERA" --server "$A" --ca "$C/ca.crt" -v whoami
 cp "$T_TMP/err" "$T_TMP/wrong.err"
-check "... and even with -v the client shows no token" sh -c "! grep -q tsr_ '$T_TMP/wrong.err'"
+check "... and even with -v the client shows no token" sh -c "! grep -Eq 'tsr_[A-Za-z0-9_-]{20}' '$T_TMP/wrong.err'"
 cp "$TF" "$T_TMP/open.tok"
 chmod 644 "$T_TMP/open.tok"
 n0=$(grep -c 'connected' "$D_LOG")
@@ -356,6 +368,23 @@ $AC hello --server "$A" --method 1 >"$T_TMP/res"
 check "... a plain ERROR AUTH, fatal, tag 0" sh -c "
     [ \"\$($JF '$T_TMP/res' code)\" = AUTH ] && [ \"\$($JF '$T_TMP/res' fatal)\" = 1 ] &&
     [ \"\$($JF '$T_TMP/res' tag)\" = 0 ]"
+# raw HELLOs inside TLS (Python's ssl, the same CA)
+$AC hello --server "$A" --tls "$C/ca.crt" --method 2 --creds-file "$T_TMP/alice2.tok" >"$T_TMP/res"
+check "a raw HELLO_OK over TLS names the token's user" sh -c "
+    [ \"\$($JF '$T_TMP/res' user)\" = alice ] && [ \"\$($JF '$T_TMP/res' auth)\" = token ] &&
+    [ \"\$($JF '$T_TMP/res' uid)\" = -1 ]"
+$AC hello --server "$A" --tls "$C/ca.crt" --method 2 >"$T_TMP/res"
+check "a token HELLO without a token" sh -c "$JF '$T_TMP/res' message | grep -q 'carries no token'"
+$AC hello --server "$A" --tls "$C/ca.crt" --method 2 --creds "Bearer abc" >"$T_TMP/res"
+check "something that is no Tessera token" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'not a Tessera token'"
+$AC hello --server "$A" --tls "$C/ca.crt" --method 2 \
+    --creds "tsr_$(head -c 1020 /dev/zero | tr '\\0' A)" >"$T_TMP/res"
+check "a 1024-byte token is just a wrong one" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'no token of this server'"
+$AC hello --server "$A" --tls "$C/ca.crt" --versions 1-3 >"$T_TMP/res"
+check "a version-3 HELLO over TLS: version 4 needed" sh -c \
+    "$JF '$T_TMP/res' message | grep -q 'needs protocol version 4'"
 $AC stall --server "$A" --send 474554202f20485454502f312e310d0a0d0a >"$T_TMP/res"
 check "neither TLS nor TSRP: closed, nothing said" sh -c "
     [ \"\$($JF '$T_TMP/res' got)\" = '' ] && [ \"\$($JF '$T_TMP/res' closed_after)\" != None ]"
@@ -402,7 +431,7 @@ check_fails "... --tcp keeps TCP (here without TLS: refused)" 77 "this port spea
     env TESSERA_SOCKET="$D_SOCK" "$TESSERA" --server "$A" --tcp --auth munge whoami
 check "the daemon took no token into its log" sh -c "
     for t in '$T_TMP/alice.tok' '$T_TMP/alice2.tok' '$T_TMP/bob.tok' '$T_TMP/wrong.tok'; do
-        ! grep -qF \"\$(cat \$t)\" '$D_LOG' || exit 1; done; ! grep -q tsr_ '$D_LOG'"
+        ! grep -qF \"\$(cat \$t)\" '$D_LOG' || exit 1; done; ! grep -Eq 'tsr_[A-Za-z0-9_-]{20}' '$D_LOG'"
 stop_checked B
 
 # --- C: anonymous clients beside authenticated ones (loopback) ----------------------

@@ -4,8 +4,10 @@
 method and credentials, over plain TCP or TLS, and connections that stall
 the TLS handshake. Python standard library only; frames from pyclient.py.
 
-    authcheck.py hello --server HOST:PORT [--versions 1-4] [--method N]
-                       [--creds TEXT | --creds-file FILE] [--tls CAFILE]
+    authcheck.py hello --server ADDR [--versions 1-4] [--method N]
+                       [--creds TEXT | --creds-file FILE | --creds-hex HEX]
+                       [--tls CAFILE]
+        ADDR is HOST:PORT, or a Unix socket path;
         prints one JSON object: {"type": "hello_ok", "version", "user",
         "uid", "auth", "admin"} or {"type": "error", "code", "fatal",
         "message", "tag"}; exit 0 when one of them came, 1 otherwise.
@@ -35,8 +37,11 @@ OWNER_AUTH = {0: 'none', 1: 'unix', 2: 'munge', 3: 'token'}
 
 def connect(server, ca):
     kind, where = pc.parse_address(server)
-    if kind != 'tcp':
-        raise SystemExit('authcheck: --server must be HOST:PORT')
+    if kind == 'unix':
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        sock.settimeout(30)
+        sock.connect(where)
+        return sock
     sock = socket.create_connection(where, timeout=30)
     if ca:
         ctx = ssl.create_default_context(cafile=ca)
@@ -64,6 +69,8 @@ def cmd_hello(a):
     elif a.creds_file:
         with open(a.creds_file, 'rb') as f:
             creds = f.read().strip()
+    elif a.creds_hex:
+        creds = bytes.fromhex(a.creds_hex)
     sock = connect(a.server, a.tls)
     sock.sendall(pc.frame(pc.HELLO, 7, pc.hello_payload(vmin, vmax, a.method,
                                                        creds=creds)))
@@ -139,6 +146,7 @@ def main():
     h.add_argument('--method', type=int, default=0)
     h.add_argument('--creds')
     h.add_argument('--creds-file')
+    h.add_argument('--creds-hex')
     h.add_argument('--tls', metavar='CAFILE')
     s = sub.add_parser('stall')
     s.add_argument('--server', required=True)
