@@ -19,6 +19,8 @@
 # Unix user run as root (useradd) and are skipped otherwise.
 . tests/lib.sh
 TESSERA="$B/tessera"
+TESSERA_ABS=$(cd "$(dirname "$TESSERA")" && pwd)/tessera
+TESSERAD_ABS=$(cd "$(dirname "$TESSERAD")" && pwd)/tesserad
 AC="python3 tests/it/authcheck.py"
 
 skip() { echo "auth: SKIP: $*"; }
@@ -112,12 +114,24 @@ check_fails "token create anonymous: not a token name" 64 "not a token user name
     "$TESSERAD" token create anonymous --users-file "$U"
 check_fails "token revoke of nobody" 67 "nobody has no token" \
     "$TESSERAD" token revoke nobody --users-file "$U"
+# as root, for a daemon that runs as another user (systemd's DynamicUser):
+# a new users file takes its folder's owner, a rewrite keeps the file's
+if [ "$(id -u)" -eq 0 ]; then
+    mkdir "$T_TMP/dyn"
+    chown nobody "$T_TMP/dyn"
+    "$TESSERAD" token create carol --users-file "$T_TMP/dyn/users" >/dev/null 2>&1
+    "$TESSERAD" token create dave --users-file "$T_TMP/dyn/users" >/dev/null 2>&1
+    check "a users file made by root belongs to its folder's owner, mode 0600" sh -c \
+        "[ \"\$(stat -c '%U %a' '$T_TMP/dyn/users')\" = 'nobody 600' ]"
+    check "... and that user reads it" sh -c "chmod 711 '$T_TMP'; runuser -u nobody -- \
+        '$TESSERAD_ABS' token list --users-file '$T_TMP/dyn/users' | grep -q '^dave '; r=\$?;
+        chmod 700 '$T_TMP'; exit \$r"
+fi
 printf 'tsr_%s\n' "AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA" >"$T_TMP/wrong.tok"
 chmod 600 "$T_TMP/wrong.tok"
 
 # $JF FILE KEY: a member of the JSON object in FILE (also inside sh -c)
 JF="python3 $PWD/tests/it/authcheck.py field"
-TESSERA_ABS=$(cd "$(dirname "$TESSERA")" && pwd)/tessera
 
 # --- config errors --------------------------------------------------------------
 printf 'listen = 0.0.0.0:0\nspool = %s\nauth = munge, none\n' "$T_TMP/sp0" >"$T_TMP/anon.conf"
