@@ -8,9 +8,10 @@
 # what the server accepts), and an old client with "version 4 is needed";
 # munge and token clients are identified as their users (whoami --json,
 # HELLO_OK); replayed, expired, foreign-payload and undecodable munge
-# credentials are refused, munged down is said; wrong, revoked and
-# open-to-others tokens are refused, a token never goes over plain TCP
-# and never reaches the log; plain TSRP on the TLS port gets a plain AUTH,
+# credentials are refused, munged down is said, a munged that never
+# answers costs one stall; wrong, revoked and open-to-others tokens are
+# refused, a token never goes over plain TCP and never reaches the log,
+# the users file stays readable by a daemon of another user; plain TSRP on the TLS port gets a plain AUTH,
 # TLS to a plain port is said; a stalled TLS handshake is closed within
 # the handshake timeout while the daemon goes on serving; a wrong CA or
 # pin sends nothing; a reload takes a new certificate; anonymous clients
