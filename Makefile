@@ -40,6 +40,7 @@ LIBS_RENDER := -lembree3 -ljansson -lm
 LIBS_EXR    := -lOpenEXRCore-3_1 -lpng16 -lz -lm
 LIBS_SYSTEMD := -lsystemd
 LIBS_SQLITE := -lsqlite3
+LIBS_AUTH   := -lmunge -lssl -lcrypto
 
 # --- sources ------------------------------------------------------------
 RENDER_SRC := render/scene.c render/jsonloc.c render/shapes.c render/build.c \
@@ -51,17 +52,18 @@ DAEMON_SRC := daemon/main.c daemon/oneshot.c daemon/log.c daemon/config.c \
               daemon/conn.c daemon/stream.c daemon/upload.c \
               daemon/modbus.c daemon/notify.c daemon/listen.c daemon/ident.c \
               daemon/access.c daemon/acct.c daemon/quota.c daemon/ledger.c \
-              daemon/usage.c
+              daemon/usage.c daemon/auth.c daemon/tokens.c daemon/tokencmd.c \
+              daemon/tls.c
 PROTO_SRC  := proto/proto.c
-CLIENT_SRC := client/backoff.c client/client.c client/cmd_fetch.c \
+CLIENT_SRC := client/auth.c client/backoff.c client/client.c client/cmd_fetch.c \
               client/cmd_jobs.c client/cmd_submit.c client/cmd_usage.c \
-              client/cmd_wait.c \
-              client/main.c client/net.c client/output.c client/scene.c \
-              client/stream.c client/ui.c
+              client/cmd_wait.c client/cmd_whoami.c client/main.c client/net.c \
+              client/output.c client/scene.c client/stream.c client/tls.c \
+              client/ui.c
 TOOLS_SRC  := tools/mkmesh.c
 
 UNIT_TESTS := test_shade test_scene test_exrio test_proto test_spool test_acct \
-              test_ledger
+              test_ledger test_tokens
 
 RENDER_OBJ := $(RENDER_SRC:%.c=$(B)/%.o)
 EXRIO_OBJ  := $(EXRIO_SRC:%.c=$(B)/%.o)
@@ -92,10 +94,10 @@ $(B)/libexrio.a: $(EXRIO_OBJ)
 
 $(B)/tesserad: $(DAEMON_OBJ) $(PROTO_OBJ) $(B)/librender.a $(B)/libexrio.a
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_RENDER) $(LIBS_EXR) $(LIBS_SYSTEMD) -lmodbus \
-	    $(LIBS_SQLITE)
+	    $(LIBS_SQLITE) $(LIBS_AUTH)
 
 $(B)/tessera: $(CLIENT_OBJ) $(PROTO_OBJ) $(B)/libexrio.a
-	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR)
+	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_EXR) $(LIBS_AUTH)
 
 $(B)/mkmesh: $(B)/tools/mkmesh.o $(B)/render/meshfile.o
 	$(CC) $(LDFLAGS) -o $@ $^ -lm
@@ -120,6 +122,11 @@ $(B)/tests/test_ledger: $(B)/tests/unit/test_ledger.o $(B)/daemon/ledger.o \
                        $(B)/daemon/acct.o $(B)/daemon/log.o $(PROTO_OBJ)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) -o $@ $^ $(LIBS_SQLITE) $(LIBS_SYSTEMD) -lm
+
+$(B)/tests/test_tokens: $(B)/tests/unit/test_tokens.o $(B)/daemon/tokens.o \
+                       $(B)/daemon/ident.o $(B)/daemon/log.o
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $^ -lcrypto $(LIBS_SYSTEMD)
 
 $(B)/tests/%: $(B)/tests/unit/%.o $(B)/librender.a $(B)/libexrio.a
 	@mkdir -p $(dir $@)

@@ -53,12 +53,6 @@ static int percent(const proto_job_info *j)
     return j->tiles_total ? (int)((uint64_t)j->tiles_done * 100 / j->tiles_total) : 0;
 }
 
-static const char *auth_name(uint8_t auth)
-{
-    static const char *names[] = {"none", "unix", "munge", "token"};
-    return auth <= PROTO_OWNER_AUTH_MAX ? names[auth] : "none";
-}
-
 /* The host's state in words, or NULL when it runs normally. */
 static const char *host_state(uint32_t flags)
 {
@@ -92,7 +86,7 @@ static void json_job(const proto_job_info *j, const uint32_t *host)
             ui_json_i64("owner_uid", j->owner_uid);
         else
             ui_json_null("owner_uid");
-        ui_json_cstr("auth", auth_name(j->owner_auth));
+        ui_json_cstr("auth", proto_owner_auth_name(j->owner_auth));
         ui_json_bool("hidden", (j->flags & PROTO_JOB_HIDDEN) != 0);
     }
     ui_json_cstr("state", proto_state_name(j->state));
@@ -126,10 +120,10 @@ static void print_status(const proto_job_info *j)
     printf("job %" PRIu64 ": %s\n", j->job_id, proto_state_name(j->state));
     if (j->owner.len && j->owner_uid >= 0)
         printf("  owner:      %.*s (uid %lld, %s)\n", (int)j->owner.len,
-               j->owner.ptr, (long long)j->owner_uid, auth_name(j->owner_auth));
+               j->owner.ptr, (long long)j->owner_uid, proto_owner_auth_name(j->owner_auth));
     else if (j->owner.len)
         printf("  owner:      %.*s (%s)\n", (int)j->owner.len, j->owner.ptr,
-               auth_name(j->owner_auth));
+               proto_owner_auth_name(j->owner_auth));
     if (j->flags & PROTO_JOB_HIDDEN)
         printf("  label:      (another user's: not shown)\n");
     if (j->label.len)

@@ -179,12 +179,6 @@ static void print_cell(const char *s, size_t n, int cols)
     printf("%.*s~", (int)i, s);
 }
 
-static const char *auth_name(uint8_t auth)
-{
-    static const char *names[] = {"none", "unix", "munge", "token"};
-    return auth <= PROTO_OWNER_AUTH_MAX ? names[auth] : "none";
-}
-
 /* A job's outcome in words: how it ended, or how it stood when last
  * recorded. */
 static const char *outcome_name(const proto_usage_job *j)
@@ -268,7 +262,7 @@ static void print_jobs(const proto_usage_reply *r)
                 ui_json_i64("owner_uid", j.owner_uid);
             else
                 ui_json_null("owner_uid");
-            ui_json_cstr("auth", auth_name(j.owner_auth));
+            ui_json_cstr("auth", proto_owner_auth_name(j.owner_auth));
             ui_json_i64("submitted_ms", j.submitted_ms);
             ui_json_i64("started_ms", j.started_ms);
             ui_json_i64("ended_ms", j.ended_ms);

@@ -97,16 +97,6 @@ void ident_anonymous(ident *out)
     out->auth = PROTO_OWNER_NONE;
 }
 
-const char *ident_auth_name(uint8_t auth)
-{
-    switch (auth) {
-    case PROTO_OWNER_UNIX:  return "unix";
-    case PROTO_OWNER_MUNGE: return "munge";
-    case PROTO_OWNER_TOKEN: return "token";
-    default:                return "none";
-    }
-}
-
 int ident_name_ok(const char *s)
 {
     size_t n = strlen(s);

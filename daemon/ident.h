@@ -42,9 +42,6 @@ void ident_from_name(const char *name, int admin, uint8_t auth, ident *out);
 /* The one anonymous user. */
 void ident_anonymous(ident *out);
 
-/* "unix", "munge", "token" or "none" (JSON, logs, accounting). */
-const char *ident_auth_name(uint8_t auth);
-
 /* Whether s may be a user name: 1 .. PROTO_MAX_USER bytes of letters,
  * digits, '.', '_', '-' (and '$' last, as Samba's machine accounts),
  * not starting with '-' (as useradd's rule, relaxed). */

@@ -241,7 +241,7 @@ void job_account(job *j)
     r.submitted_ms = j->m.submitted_ms;
     snprintf(r.owner, sizeof r.owner, "%s", j->m.owner);
     r.uid = j->m.owner_uid;
-    snprintf(r.auth, sizeof r.auth, "%s", ident_auth_name(j->m.owner_auth));
+    snprintf(r.auth, sizeof r.auth, "%s", proto_owner_auth_name(j->m.owner_auth));
     r.started_ms = j->m.started_ms;
     if (!job_active(j)) {
         r.ended_ms = j->m.finished_ms > 0 ? j->m.finished_ms : jobs_now_ms();

@@ -2,10 +2,10 @@
  * request.c -- what a connection's frames mean: the frames are cut out of
  * its receive buffer (a header is read whole and its length checked
  * against the type's limit before its payload is buffered), decoded, and
- * handled by the connection's state: HELLO in HANDSHAKE; PING, STATUS,
- * LIST, CANCEL, SET_PRIORITY and ADMIN here; SUBMIT and its DATA in
- * upload.c; ATTACH in stream.c; USAGE in usage.c. Replies go into the
- * connection's output (conn.c).
+ * handled by the connection's state: HELLO in HANDSHAKE (who the client
+ * is: auth.c); PING, STATUS, LIST, CANCEL, SET_PRIORITY and ADMIN here;
+ * SUBMIT and its DATA in upload.c; ATTACH in stream.c; USAGE in usage.c.
+ * Replies go into the connection's output (conn.c).
  * Event loop thread only (server.c calls in; nothing here calls up).
  */
 #include <assert.h>
@@ -15,6 +15,7 @@
 #include <string.h>
 
 #include "daemon/access.h"
+#include "daemon/auth.h"
 #include "daemon/conn.h"
 #include "daemon/log.h"
 #include "daemon/quota.h"
@@ -299,46 +300,52 @@ static void on_request(conn *c, const proto_msg *m)
     }
 }
 
+/* HELLO, checked in the order of PROTOCOL.md 5.2 (the codec checked the
+ * payload): a version in common, who the client is (auth.c), the user's
+ * connections. Every refusal is fatal. */
 static void on_hello(conn *c, const proto_msg *m)
 {
     const proto_hello *h = &m->u.hello;
+    proto_err err;
     if (h->min_version > PROTO_VERSION || h->max_version < PROTO_VERSION_MIN) {
         char msg[160];
         snprintf(msg, sizeof msg, "this server speaks protocol versions %d to %d; "
                  "the client offered %u to %u", PROTO_VERSION_MIN, PROTO_VERSION,
                  h->min_version, h->max_version);
-        conn_send_error(c, m->tag, 0, PROTO_E_VERSION, msg);
-        c->closing = 1;
+        conn_fatal(c, m->tag, PROTO_E_VERSION, msg);
         return;
     }
-    if (h->auth_method != PROTO_AUTH_NONE || h->credentials.len != 0) {
-        conn_send_error(c, m->tag, 0, PROTO_E_AUTH, h->auth_method != PROTO_AUTH_NONE ?
-                   "no authentication method is enabled on this server; use "
-                   "method 0 (none)" : "method 0 (none) takes no credentials");
-        c->closing = 1;
+    uint16_t version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
+    enum auth_transport t = c->is_unix ? AUTH_UNIX : conn_is_tls(c) ? AUTH_TLS : AUTH_TCP;
+    ident who = c->who;
+    if (auth_hello(h, version, t, &who, &err) < 0) {
+        /* the message names no credential: it may go to the log */
+        log_info("%s: authentication refused: %s", c->peer, err.msg);
+        err.fatal = 1;
+        conn_send_err(c, m->tag, 0, &err);
         return;
     }
-    if (!c->is_unix)
-        ident_anonymous(&c->who);
-    /* the user's connections, now that the user is known (PROTOCOL.md 5.2) */
-    quota q;
-    quota_get(c->who.user, &q);
-    int mine = 0;
-    for (const conn *o = conn_first(); o; o = o->next)
-        mine += o != c && o->state != C_HANDSHAKE && !strcmp(o->who.user, c->who.user);
-    /* anonymous clients are one owner of jobs, but their connections stay
-     * bounded per address (at accept), not all together */
-    if (c->who.auth != PROTO_OWNER_NONE && mine >= q.max_connections) {
-        char msg[200];
-        snprintf(msg, sizeof msg, "%s already has %d connections open, and %d is "
-                 "the limit (max_connections_per_user); close some or try again "
-                 "later", c->who.user, mine, q.max_connections);
-        conn_send_error(c, m->tag, 0, PROTO_E_BUSY, msg);
-        c->closing = 1;
-        return;
+    if (!c->is_unix && who.auth != PROTO_OWNER_NONE) {
+        /* from now on an authenticated connection counts as its user's,
+         * not its address's (connections per user, PROTOCOL.md 10);
+         * anonymous ones stay their address's, the only thing that tells
+         * them apart. On the Unix socket the user was the key at accept. */
+        quota q;
+        quota_get(who.user, &q);
+        int mine = conn_count_owner(who.user);
+        if (mine >= q.max_connections) {
+            char msg[200];
+            snprintf(msg, sizeof msg, "%s already has %d connections open, and %d "
+                     "is the limit (max_connections_per_user); close some or try "
+                     "again later", who.user, mine, q.max_connections);
+            conn_fatal(c, m->tag, PROTO_E_BUSY, msg);
+            return;
+        }
+        snprintf(c->owner, sizeof c->owner, "%s", who.user);
     }
+    c->who = who;
     proto_msg r = {.type = PROTO_HELLO_OK, .tag = m->tag};
-    c->version = h->max_version < PROTO_VERSION ? h->max_version : PROTO_VERSION;
+    c->version = version;
     r.u.hello_ok.version = c->version;
     char sw[PROTO_MAX_SOFTWARE];
     snprintf(sw, sizeof sw, "tesserad (%s)", rt_version());
@@ -349,7 +356,12 @@ static void on_hello(conn *c, const proto_msg *m)
     r.u.hello_ok.flags = c->who.admin ? PROTO_HELLO_ADMIN : 0;
     conn_send(c, &r);
     c->state = C_READY;
-    log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
+    if (c->is_unix)
+        log_debug("%s: hello from %.*s", c->peer, (int)h->software.len, h->software.ptr);
+    else
+        log_debug("%s: %shello as %s (%s%s), %.*s", c->peer, t == AUTH_TLS ? "TLS, " : "",
+                 c->who.user, proto_owner_auth_name(c->who.auth),
+                 c->who.admin ? ", admin" : "", (int)h->software.len, h->software.ptr);
 }
 
 /* Handles one decoded frame according to the connection's state. */

@@ -7,7 +7,10 @@
 
 #include "daemon/conn.h"
 
-/* The default tile side for a SUBMIT that leaves it 0 (config "tile"). */
+/* The default tile side for a SUBMIT that leaves it 0 (config "tile").
+ * (The connections one user may hold, max_connections_per_user, come
+ * from quota.c, checked again at HELLO once a TCP client's user is
+ * known.) */
 void request_configure(int tile);
 
 /* Takes every whole frame out of c's receive buffer and handles it; stops

@@ -160,6 +160,12 @@ const char *proto_error_name(uint16_t code)
     return code <= PROTO_E_MAX ? error_names[code] : "UNKNOWN_ERROR";
 }
 
+const char *proto_owner_auth_name(uint8_t auth)
+{
+    static const char *const names[] = {"none", "unix", "munge", "token"};
+    return auth <= PROTO_OWNER_AUTH_MAX ? names[auth] : "none";
+}
+
 const char *proto_state_name(uint8_t state)
 {
     switch (state) {

@@ -143,6 +143,11 @@ _Static_assert(PROTO_DEFAULT_COMPRESSION == PROTO_COMPRESS_RLE,
 #define PROTO_AUTH_TOKEN        2   /* version 4: a bearer token, TLS only */
 #define PROTO_AUTH_MAX          2
 
+/* The payload of a munge credential made for Tessera (PROTOCOL.md 5.2):
+ * a credential with any other payload was made for another service and
+ * is refused. */
+#define PROTO_MUNGE_PAYLOAD     "tessera"
+
 /* How an owner was identified (HELLO_OK.auth, proto_job_info.owner_auth):
  * version 4. */
 enum proto_owner_auth {
@@ -262,6 +267,9 @@ const char *proto_error_name(uint16_t code);
  * a bad --label before they connect. */
 const char *proto_label_problem(const char *s);
 const char *proto_state_name(uint8_t state);
+/* "none", "unix", "munge" or "token" (enum proto_owner_auth; "none" for
+ * anything else): how an owner was identified, for JSON and logs. */
+const char *proto_owner_auth_name(uint8_t auth);
 
 /* --- messages ------------------------------------------------------ */
 
