@@ -377,12 +377,13 @@ void spool_close(spool *sp)
 
 const char *spool_dir(const spool *sp) { return sp->dir; }
 
-uint64_t spool_next_id(spool *sp, char *err, size_t errlen)
+/* The id in DIR/next-id (1 when there is none yet; 0, err set, when it
+ * holds no id). With id_lock. */
+static uint64_t read_next_id(spool *sp, char *err, size_t errlen)
 {
     char p[PATH_MAX + 16], buf[32];
     uint64_t id = 1;
 
-    pthread_mutex_lock(&sp->id_lock);
     snprintf(p, sizeof p, "%s/next-id", sp->dir);
     FILE *f = fopen(p, "r");
     if (f) {
@@ -390,11 +391,21 @@ uint64_t spool_next_id(spool *sp, char *err, size_t errlen)
         if (fgets(buf, sizeof buf, f))
             id = parse_id(buf);
         fclose(f);
-        if (id == 0) {              /* spool_open made it good: tampered since */
-            pthread_mutex_unlock(&sp->id_lock);
+        if (id == 0)                /* spool_open made it good: tampered since */
             snprintf(err, errlen, "%s: not a job id", p);
-            return 0;
-        }
+    }
+    return id;
+}
+
+uint64_t spool_next_id(spool *sp, char *err, size_t errlen)
+{
+    char buf[32];
+
+    pthread_mutex_lock(&sp->id_lock);
+    uint64_t id = read_next_id(sp, err, errlen);
+    if (id == 0) {
+        pthread_mutex_unlock(&sp->id_lock);
+        return 0;
     }
     int n = snprintf(buf, sizeof buf, "%" PRIu64 "\n", id + 1);
     if (replace_file(sp->dir, "next-id", buf, (size_t)n, err, errlen) < 0)
@@ -405,20 +416,14 @@ uint64_t spool_next_id(spool *sp, char *err, size_t errlen)
 
 int spool_next_id_floor(spool *sp, uint64_t floor, char *err, size_t errlen)
 {
-    char p[PATH_MAX + 16], buf[32];
-    uint64_t id = 1;
+    char buf[32];
     int rc = 0;
 
     pthread_mutex_lock(&sp->id_lock);
-    snprintf(p, sizeof p, "%s/next-id", sp->dir);
-    FILE *f = fopen(p, "r");
-    if (f) {
-        buf[0] = '\0';
-        if (fgets(buf, sizeof buf, f))
-            id = parse_id(buf);
-        fclose(f);
-    }
-    if (id < floor) {
+    uint64_t id = read_next_id(sp, err, errlen);
+    if (id == 0)
+        rc = -1;
+    else if (id < floor) {
         int n = snprintf(buf, sizeof buf, "%" PRIu64 "\n", floor);
         rc = replace_file(sp->dir, "next-id", buf, (size_t)n, err, errlen);
     }
