@@ -142,14 +142,12 @@ uint32_t sched_ahead(const char *owner, int32_t priority, uint64_t id);
 /* Fair share (all with J.lock): the half-life of usage; a job's owner
  * record (when it enters the table); a user's usage from before the start
  * (the accounting database); a tile begun, and ended after ms of work
- * (rendered: charged to its owner); a user's usage now; the records freed
- * (jobs_stop). */
+ * (rendered: charged to its owner); the records freed (jobs_stop). */
 void sched_configure(int half_life_s);
 void sched_attach(job *j);
 void sched_seed(const char *user, double usage_ms);
 void sched_tile_begin(job *j);
 void sched_tile_end(job *j, double ms, int rendered);
-double sched_usage(const char *user);
 void sched_reset(void);
 
 /* --- worker.c ---------------------------------------------------------- */

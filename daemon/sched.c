@@ -184,14 +184,6 @@ void sched_tile_end(job *j, double ms, int rendered)
     u->tile_ms = u->tile_ms > 0 ? 0.8 * u->tile_ms + 0.2 * ms : ms;
 }
 
-double sched_usage(const char *name)
-{
-    for (sched_user *u = F.users; u; u = u->next)
-        if (!strcmp(u->name, name))
-            return usage_now(u, jobs_mono());
-    return 0;
-}
-
 void sched_reset(void)
 {
     while (F.users) {
