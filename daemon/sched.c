@@ -193,9 +193,11 @@ void sched_reset(void)
     }
 }
 
-/* Every user's key now, and their weights refreshed after a reload. */
-static void compute_keys(void)
+/* Every user's key now, and their weights refreshed after a reload; their
+ * running counts zeroed. Whether any user has a max_running_per_user. */
+static int compute_keys(void)
 {
+    int limited = 0;
     double now = jobs_mono();
     unsigned gen = quota_generation();
     for (sched_user *u = F.users; u; u = u->next) {
@@ -207,7 +209,10 @@ static void compute_keys(void)
             u->gen = gen;
         }
         u->key = (usage_now(u, now) + u->inflight * u->tile_ms) / u->weight;
+        u->running = 0;
+        limited |= u->max_running > 0;
     }
+    return limited;
 }
 
 static double key_of(const job *j)
@@ -247,12 +252,12 @@ enum work_kind sched_pick(job **out, uint32_t *tile)
     *tile = 0;
     if (J.paused)
         return WORK_NONE;
-    compute_keys();
-    for (sched_user *u = F.users; u; u = u->next)
-        u->running = 0;
-    for (job *j = J.head; j; j = j->next)
-        if (j->user && job_active(j) && (j->scene || j->loading))
-            j->user->running++;
+    /* the users' running jobs are counted only when a limit needs them:
+     * this runs for every tile */
+    if (compute_keys())
+        for (job *j = J.head; j; j = j->next)
+            if (j->user && job_active(j) && (j->scene || j->loading))
+                j->user->running++;
     for (job *j = J.head; j; j = j->next) {
         if (!job_active(j) || j->m.state == PROTO_JOB_BLOCKED)
             continue;
